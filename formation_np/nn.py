@@ -1,0 +1,228 @@
+"""Multi-layer perceptrons by hand: forward, backward, and stacks of K networks at once.
+
+A layer computes ``z = h @ W + b`` and ``h' = act(z)``. Back-propagation runs the chain rule
+backwards through the same layers::
+
+    dz = dh' * act'(z)          (elementwise; act' is read off the stored output h')
+    dW = h^T @ dz,  db = sum_B dz,  dh = dz @ W^T
+
+MADDPG here has 4 actors, 4 critics and 12 policy approximators of identical shapes, so one
+:class:`MLP` object holds a *stack* of ``K`` independent networks with weights ``(K, in, out)``
+and evaluates all of them in one batched matmul on inputs ``(K, B, in)``. Nothing couples the
+networks: network ``k`` only ever sees row ``k`` of the input. With ``K = 1`` an input ``(B, in)``
+is accepted and an output ``(B, out)`` returned, so a single network reads as one.
+
+All parameters of a stack live in one array ``params`` of shape ``(K, P)``: row ``k`` is network
+``k``'s weights and biases, flattened. ``weights[l]`` and ``biases[l]`` are *views* into it, and
+``grads`` mirrors it. One flat block makes Adam, gradient clipping per network, soft target
+updates and checkpoints each a single array operation.
+
+Shapes use B (batch), K (stacked networks), and ``sizes = (in, h_1, ..., out)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+ACTIVATIONS = ("relu", "tanh", "identity")
+
+
+def activate(name: str, z: np.ndarray) -> np.ndarray:
+    """Apply activation ``name`` to pre-activations ``z`` (any shape)."""
+    if name == "relu":
+        return np.maximum(z, 0.0)
+    if name == "tanh":
+        return np.tanh(z)
+    return z
+
+
+def activation_grad(name: str, h: np.ndarray, dh: np.ndarray) -> np.ndarray:
+    """Back-propagate ``dh`` through activation ``name`` whose *output* was ``h``.
+
+    relu'(z) = 1[h > 0], tanh'(z) = 1 - h^2, identity' = 1. Returns dz, same shape as h.
+    """
+    if name == "relu":
+        return dh * (h > 0)
+    if name == "tanh":
+        return dh * (1.0 - h * h)
+    return dh
+
+
+def _check_activation(name: str, param: str) -> None:
+    if name not in ACTIVATIONS:
+        raise ValueError(f"{param} must be one of {ACTIVATIONS}, got {name!r}")
+
+
+class MLP:
+    """A stack of ``K`` independent multi-layer perceptrons of one shape.
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Layer widths ``(in, h_1, ..., out)``, at least two entries, all positive.
+    K : int
+        Number of stacked networks.
+    hidden : {"relu", "tanh", "identity"}
+        Activation of every hidden layer.
+    output : {"relu", "tanh", "identity"}
+        Activation of the output layer.
+    rng : numpy.random.Generator
+        Source of the initial weights.
+    dtype : numpy float dtype
+        float64 for gradient checks, float32 for speed.
+    final_init : float
+        Half-width of the uniform initialisation of the output layer (DDPG, Lillicrap et al.
+        2016: 3e-3, so that initial outputs and Q-values are near zero). Hidden layers use the
+        fan-in uniform ``U(-1/sqrt(in), 1/sqrt(in))`` for weights and biases.
+    """
+
+    def __init__(self, sizes, K: int = 1, *, hidden: str = "relu", output: str = "identity",
+                 rng: np.random.Generator, dtype=np.float64, final_init: float = 3e-3):
+        sizes = tuple(int(s) for s in sizes)
+        if len(sizes) < 2 or min(sizes) < 1:
+            raise ValueError(f"sizes must have >= 2 positive widths, got {sizes}")
+        if int(K) != K or K < 1:
+            raise ValueError(f"K must be a positive integer, got {K!r}")
+        _check_activation(hidden, "hidden")
+        _check_activation(output, "output")
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        dtype = np.dtype(dtype)
+        if dtype.kind != "f":
+            raise TypeError(f"dtype must be a float dtype, got {dtype}")
+        self.sizes, self.K, self.hidden, self.output = sizes, int(K), hidden, output
+        self.dtype = dtype
+        self.acts = [hidden] * (len(sizes) - 2) + [output]
+        self.params = np.zeros((self.K, self.n_params_per_net), dtype)
+        self.grads = np.zeros_like(self.params)
+        self.weights, self.biases = self._views(self.params)
+        self.dweights, self.dbiases = self._views(self.grads)
+        for l, (W, b) in enumerate(zip(self.weights, self.biases)):
+            last = l == len(self.weights) - 1
+            lim = final_init if last else 1.0 / np.sqrt(sizes[l])
+            W[...] = rng.uniform(-lim, lim, W.shape)
+            b[...] = rng.uniform(-lim, lim, b.shape)
+
+    # ---- layout -------------------------------------------------------------------------
+    @property
+    def n_params_per_net(self) -> int:
+        """Number of weights and biases of one network of the stack."""
+        return sum(i * o + o for i, o in zip(self.sizes[:-1], self.sizes[1:]))
+
+    def _views(self, flat: np.ndarray):
+        """Views ``W_l (K, in, out)`` and ``b_l (K, 1, out)`` into a flat ``(K, P)`` block."""
+        Ws, bs, off = [], [], 0
+        for i, o in zip(self.sizes[:-1], self.sizes[1:]):
+            Ws.append(flat[:, off:off + i * o].reshape(self.K, i, o))
+            off += i * o
+            bs.append(flat[:, off:off + o].reshape(self.K, 1, o))
+            off += o
+        # reshape must not copy, or the views would silently stop aliasing `flat`
+        assert all(np.shares_memory(a, flat) for a in Ws + bs)
+        return Ws, bs
+
+    def copy(self) -> "MLP":
+        """An independent network with the same shape and parameters (e.g. a target network)."""
+        new = object.__new__(MLP)
+        new.__dict__.update(self.__dict__)
+        new.params = self.params.copy()
+        new.grads = np.zeros_like(self.params)
+        new.weights, new.biases = new._views(new.params)
+        new.dweights, new.dbiases = new._views(new.grads)
+        return new
+
+    # ---- forward / backward -------------------------------------------------------------
+    def _check_input(self, x: np.ndarray, name: str = "x", width: int | None = None):
+        width = self.sizes[0] if width is None else width
+        if not isinstance(x, np.ndarray) or x.dtype.kind != "f":
+            raise TypeError(f"{name} must be a float numpy array, got {type(x).__name__}"
+                            + (f" of dtype {x.dtype}" if isinstance(x, np.ndarray) else ""))
+        if x.ndim == 2 and self.K == 1:
+            x = x[None]
+        if x.ndim != 3 or x.shape[0] != self.K or x.shape[2] != width:
+            expect = f"(K={self.K}, B, {width})" + (f" or (B, {width})" if self.K == 1 else "")
+            raise ValueError(f"{name} must have shape {expect}, got {x.shape}")
+        return x
+
+    def forward(self, x: np.ndarray):
+        """Evaluate every network of the stack.
+
+        Parameters
+        ----------
+        x : (K, B, in) array, or (B, in) when K == 1
+
+        Returns
+        -------
+        y : (K, B, out) array, or (B, out) for a 2-D input
+        cache : list of the layer outputs ``[h_0 = x, h_1, ..., h_L = y]`` (3-D), for backward
+        """
+        squeeze = x.ndim == 2
+        h = self._check_input(x)
+        cache = [h]
+        for W, b, act in zip(self.weights, self.biases, self.acts):
+            h = activate(act, h @ W + b)
+            cache.append(h)
+        return (h[0] if squeeze else h), cache
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Forward pass without keeping the cache."""
+        return self.forward(x)[0]
+
+    def backward(self, cache, dy: np.ndarray, *, param_grads: bool = True,
+                 input_grad: bool = True, accumulate: bool = False):
+        """Back-propagate ``dy = dLoss/dy`` through the networks of ``cache``.
+
+        Parameters
+        ----------
+        cache : the list returned by :meth:`forward`
+        dy : (K, B, out) array, or (B, out) when K == 1
+        param_grads : if False, skip the weight and bias gradients (used when only the input
+            gradient is wanted, e.g. dQ/da of the actor update, Eq. (10))
+        input_grad : if False, skip the last matmul and return None (an actor's input is data)
+        accumulate : add to ``self.grads`` instead of overwriting it
+
+        Returns
+        -------
+        dx : dLoss/dx, the shape of the forward input (None if ``input_grad`` is False)
+        """
+        squeeze = dy.ndim == 2
+        dh = self._check_input(dy, "dy", self.sizes[-1])
+        if dh.shape[1] != cache[0].shape[1]:
+            raise ValueError(f"dy has batch size {dh.shape[1]}, the cache {cache[0].shape[1]}")
+        for l in range(len(self.weights) - 1, -1, -1):
+            dz = activation_grad(self.acts[l], cache[l + 1], dh)
+            if param_grads:
+                dW = cache[l].swapaxes(1, 2) @ dz
+                db = dz.sum(axis=1, keepdims=True)
+                if accumulate:
+                    self.dweights[l] += dW
+                    self.dbiases[l] += db
+                else:
+                    self.dweights[l][...] = dW
+                    self.dbiases[l][...] = db
+            if l == 0 and not input_grad:
+                return None
+            dh = dz @ self.weights[l].swapaxes(1, 2)
+        return dh[0] if squeeze else dh
+
+    def zero_grad(self) -> None:
+        """Set every gradient to zero."""
+        self.grads.fill(0.0)
+
+
+def mse(pred: np.ndarray, target: np.ndarray):
+    """Mean squared error over every axis, and its gradient w.r.t. ``pred`` (Eq. (11)).
+
+    For stacked networks the mean is taken per network and the K losses are *summed*, so each
+    network's gradient is that of its own loss alone: pass ``pred, target`` of shape (K, B, 1)
+    and get ``loss = sum_k mean_b (pred - target)^2``.
+
+    Returns
+    -------
+    loss : float
+    dpred : array shaped like ``pred``
+    """
+    if pred.shape != target.shape:
+        raise ValueError(f"pred {pred.shape} and target {target.shape} must have one shape")
+    per_net = pred[0].size if pred.ndim == 3 else pred.size
+    err = pred - target
+    return float((err * err).sum() / per_net), err * (2.0 / per_net)

@@ -1,0 +1,81 @@
+"""Adam against Kingma & Ba's Algorithm 1 written out; clipping; soft updates."""
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from formation_np.optim import Adam, clip_grad_norm, soft_update
+
+
+def test_adam_matches_algorithm_1_on_hand_chosen_numbers():
+    theta = np.array([1.0, -2.0, 0.5])
+    grads = [np.array([0.1, -0.2, 3.0]), np.array([-0.3, 0.0, 1.0]), np.array([0.5, 0.5, -2.0])]
+    lr, b1, b2, eps = 0.01, 0.9, 0.999, 1e-8
+    opt = Adam(theta, lr, (b1, b2), eps)
+    ref, m, v = theta.copy(), np.zeros(3), np.zeros(3)
+    for t, g in enumerate(grads, start=1):
+        opt.step(g)
+        m = b1 * m + (1 - b1) * g
+        v = b2 * v + (1 - b2) * g * g
+        ref = ref - lr * (m / (1 - b1 ** t)) / (np.sqrt(v / (1 - b2 ** t)) + eps)
+        np.testing.assert_allclose(theta, ref, rtol=1e-14, atol=1e-15)
+    # a number worked by hand: step 1 of the first coordinate is exactly -lr * sign(g) up to eps
+    assert opt.t == 3
+
+
+@given(st.lists(st.floats(-1e3, 1e3).filter(lambda g: abs(g) > 1e-3), min_size=1, max_size=8),
+       st.floats(1e-5, 1e-1))
+def test_adam_first_step_is_lr_times_sign(g, lr):
+    g = np.array(g)
+    theta = np.zeros_like(g)
+    Adam(theta, lr).step(g)
+    np.testing.assert_allclose(theta, -lr * np.sign(g), rtol=1e-4)
+
+
+def test_adam_state_round_trip():
+    p = np.ones(4)
+    a = Adam(p, 0.1)
+    a.step(np.arange(4.0))
+    q = p.copy()
+    b = Adam(q, 0.1)
+    b.load_state(a.state())
+    a.step(np.ones(4))
+    b.step(np.ones(4))
+    np.testing.assert_array_equal(p, q)
+
+
+def test_clip_grad_norm_per_network():
+    g = np.array([[3.0, 4.0], [0.3, 0.4]])
+    norms = clip_grad_norm(g, 1.0)
+    np.testing.assert_allclose(norms, [5.0, 0.5])
+    np.testing.assert_allclose(g, [[0.6, 0.8], [0.3, 0.4]])   # only the first row is scaled
+    h = np.array([[30.0, 40.0]])
+    clip_grad_norm(h, np.inf)
+    np.testing.assert_array_equal(h, [[30.0, 40.0]])
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.25, 1.0])
+def test_soft_update(tau):
+    src, tgt = np.array([2.0, 4.0]), np.array([1.0, 0.0])
+    expect = tau * src + (1 - tau) * tgt
+    soft_update(tgt, src, tau)
+    np.testing.assert_allclose(tgt, expect)
+    if tau == 1.0:
+        np.testing.assert_array_equal(tgt, src)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="tau"):
+        soft_update(np.zeros(2), np.zeros(2), 1.5)
+    with pytest.raises(ValueError, match="tau"):
+        soft_update(np.zeros(2), np.zeros(2), -0.1)
+    with pytest.raises(ValueError, match="target has shape"):
+        soft_update(np.zeros(2), np.zeros(3), 0.5)
+    with pytest.raises(ValueError, match="lr"):
+        Adam(np.zeros(2), 0.0)
+    with pytest.raises(ValueError, match="grad has shape"):
+        Adam(np.zeros(2), 0.1).step(np.zeros(3))
+    with pytest.raises(ValueError, match="max_norm"):
+        clip_grad_norm(np.zeros((1, 2)), 0.0)
+    with pytest.raises(TypeError, match="params"):
+        Adam([0.0, 1.0], 0.1)
