@@ -1,0 +1,114 @@
+"""Every setting of the world and of the learner: frozen dataclasses with named presets.
+
+Each choice the paper leaves open (PAPER.md §6) is a named field here, documented where it is
+declared. ``EnvConfig`` holds the world (robot model, time step, reward and observation);
+``TrainConfig`` (below) holds MADDPG and the training loop, with the paper's Table I as the
+``paper`` preset.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+ROBOTS = ("point", "unicycle")
+COLLISION_RULES = ("deepening", "literal", "radius")
+OBSERVATIONS = ("paper", "neighbours")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The formation world."""
+
+    robot: str = "unicycle"
+    """"point": the double integrator of Eq. (1); "unicycle": Eq. (14) driven through the off-axle
+    linearisation with the limits (17), (18), the velocity state q of Eq. (1) being the commanded
+    planar velocity of the off-axle point (PAPER.md §6.2)."""
+    dt: float = 0.2
+    """Control time step, s (§6.1; the paper gives none). 60 steps of 0.2 s = 12 s, enough to
+    cross the ~4.7 m diagonal at 1 m/s; at 0.1 s, 60 steps (6 s) are too short."""
+    episode_steps: int = 60
+    """Steps in one training episode (Table I)."""
+    a_max: float = 3.0
+    """Largest acceleration |a_k| per axis, m/s^2: the policy's tanh output times a_max. The paper
+    gives v_max but no a_max; at 1 m/s^2 the limited unicycle did not learn to brake onto its
+    target (LEARNING-NOTES.md), at 3 m/s^2 it did."""
+    w_max: float = 1.0
+    """Turn-rate limit, rad/s: |theta_{t+1} - theta_t| <= dt * w_max, Eq. (18), whose right side
+    the paper writes dt * v_max (so w_max = v_max numerically)."""
+    off_axle: float = 0.15
+    """d, distance of the controlled point ahead of the wheel axle, m (Sec. IV)."""
+    substeps: int = 4
+    """Integration sub-steps of the unicycle in one control step; (v, w) are recomputed from the
+    current heading in each."""
+    collision_rule: str = "deepening"
+    """When a step counts as a collision (§6.4). "deepening": a robot's nearest-neighbour distance
+    L is below the safe distance *and* smaller than at the previous step, so robots 2 and 4 of
+    the paper, which start 0.49 m apart, may separate but not close in (default: the only rule
+    under which the paper's start is playable and every approach into the safe zone is still
+    punished); "literal": L < safe distance, as Eq. (16) reads (every paper episode ends at its
+    first step); "radius": L < ``collision_radius``, a physical contact radius."""
+    collision_radius: float = 0.4
+    """Contact distance of the "radius" rule, m (twice the ~0.2 m radius of a Pioneer 3-DX)."""
+    collision_reward: float = -10.0
+    """Reward of a colliding robot, Eq. (16); its episode ends."""
+    observation: str = "neighbours"
+    """What robot i observes (§6.5), always in the frame of its reference estimate, so a policy
+    works for a shifted or rotated formation. "paper": own state and the error to the own desired
+    position; "neighbours": plus relative positions and velocities of the other robots (see the
+    table in ``formation_np.env``)."""
+    random_start_prob: float = 0.75
+    """Fraction of resets that draw a random start instead of the scenario's (training)."""
+    random_half_width: float = 2.5
+    """Random starts are uniform in [-w, w]^2, m."""
+    random_min_separation: float = 0.8
+    """Smallest distance between two robots at a random start, m."""
+    random_headings: bool = True
+    """Draw every initial heading uniformly in [-pi, pi) at reset (the unicycle then learns to
+    turn); False keeps the scenario's headings."""
+    leaders: tuple = (0,)
+    """Robots that see the reference s^r directly (pinned consensus, §6.6); () for average
+    consensus on the initial estimates."""
+    consensus_eps: float = 0.25
+    """Consensus step size; checked against 2 / lambda_max(L + G)."""
+    initial_estimate: str = "reference"
+    """Initial reference estimates: "reference" (every robot starts with the true s^r, as the
+    paper's Figs. 3-4 imply: the targets are fixed at +-1.5 m from t = 0) or "own" (robot i starts
+    from its own position and heading and must agree with the others by consensus)."""
+
+    def __post_init__(self):
+        _choice("robot", self.robot, ROBOTS)
+        _choice("collision_rule", self.collision_rule, COLLISION_RULES)
+        _choice("observation", self.observation, OBSERVATIONS)
+        _choice("initial_estimate", self.initial_estimate, ("reference", "own"))
+        for name in ("dt", "a_max", "w_max", "off_axle", "collision_radius", "consensus_eps",
+                     "random_half_width"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("episode_steps", "substeps"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not 0.0 <= self.random_start_prob <= 1.0:
+            raise ValueError(f"random_start_prob must lie in [0, 1], got {self.random_start_prob}")
+        if self.random_min_separation < 0:
+            raise ValueError("random_min_separation must be >= 0 m")
+
+    def replace(self, **changes) -> "EnvConfig":
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+
+def _choice(name: str, value, allowed) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+
+
+def field_docs(cls) -> dict:
+    """Field name -> its docstring, read from this module's source (for --help and chapters)."""
+    import ast
+    import inspect
+    tree = ast.parse(inspect.getsource(cls))
+    body, out = tree.body[0].body, {}
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+            out[a.target.id] = " ".join(str(b.value.value).split())
+    return {f.name: out.get(f.name, "") for f in fields(cls)}

@@ -1,0 +1,227 @@
+"""The formation world: B environments of N robots stepped at once, the reward of Eq. (16).
+
+One step of every environment::
+
+    a_i (policy output in [-1, 1]^2)  ->  acceleration a_max R(theta_ci) a_i  ->  q_i (Eq. 1, |q| <= v_max)
+      point:    p_i <- p_i + q_i dt
+      unicycle: (v, w) = M(theta) q_i, clipped by (17), (18), integrated through Eq. (14)
+    reference estimates <- consensus step;  p^d_i by Eq. (15)
+    r_i = -(|x_i - x^d_i| + |y_i - y^d_i|), or -10 if robot i collides (Eq. 16; rule: EnvConfig)
+
+An environment's episode ends when a robot collides or after ``episode_steps`` steps; ``step``
+returns the observations *before* any reset, and :meth:`FormationEnv.reset` with a mask starts
+the ended environments anew, so a training loop can store (s, a, r, s') first.
+
+Observation of robot i (``observation="neighbours"``), every vector rotated into the frame of
+robot i's reference estimate (angle theta_ci), so the policy is blind to where the formation
+stands and how it is turned. Others j are taken in index order, j != i:
+
+=========================  =========  ======================================================
+slice                      units      meaning
+=========================  =========  ======================================================
+0:2                        m/s        q_i, own velocity state (the commanded planar velocity)
+2:4                        m          p^d_i - p_i, error to the own desired position
+4 : 4+2(N-1)               m          p_j - p_i, relative positions of the others
+4+2(N-1) : 4+4(N-1)        m/s        v_j - v_i, relative actual velocities of the others
+(unicycle only) next 2     m/s        v_i, own actual off-axle velocity over the last step
+(unicycle only) last 2     1          cos, sin of theta_i - theta_ci, own heading
+=========================  =========  ======================================================
+
+``observation="paper"`` (o_i = s_i, PAPER.md §6.5): p_i - c_i (m), q_i (m/s), p^d_i - p_i (m),
+plus the two unicycle entries; robot i sees no other robot.
+Shapes: B environments, N robots; positions (B, N, 2) m, headings (B, N) rad.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from formation_np.config import EnvConfig
+from formation_np.consensus import Consensus, desired_positions, rotation
+from formation_np.kinematics import (clip_speed, double_integrator_step, heading_vector,
+                                     off_axle_point, unicycle_step, wrap_angle)
+from formation_np.scenario import Scenario, paper_scenario, random_positions
+
+
+def pair_distances(p: np.ndarray) -> np.ndarray:
+    """Distances between every two robots, (B, N, N), m; +inf on the diagonal."""
+    n = p.shape[-2]
+    d = np.sqrt(((p[..., :, None, :] - p[..., None, :, :]) ** 2).sum(-1))
+    return d + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
+
+
+class FormationEnv:
+    """B formation environments stepped together.
+
+    Parameters
+    ----------
+    scenario : the task (starts, offsets, reference, graph, limits); default: the paper's
+    config : the world's settings, :class:`formation_np.config.EnvConfig`
+    n_envs : B, the number of environments stepped at once
+    """
+
+    def __init__(self, scenario: Scenario | None = None, config: EnvConfig | None = None,
+                 n_envs: int = 1):
+        if int(n_envs) != n_envs or n_envs < 1:
+            raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+        self.scenario = paper_scenario() if scenario is None else scenario
+        self.config = EnvConfig() if config is None else config
+        self.B, self.N = int(n_envs), self.scenario.n_agents
+        self.consensus = Consensus.build(self.N, self.scenario.graph, self.config.leaders,
+                                         self.config.consensus_eps)
+        others = [[j for j in range(self.N) if j != i] for i in range(self.N)]
+        self.others = np.array(others, dtype=int).reshape(self.N, self.N - 1)
+        B, N = self.B, self.N
+        self.p = np.zeros((B, N, 2))       # off-axle points (point model: the robots), m
+        self.q = np.zeros((B, N, 2))       # velocity state of Eq. (1), m/s
+        self.vel = np.zeros((B, N, 2))     # actual velocity of p over the last step, m/s
+        self.r = np.zeros((B, N, 2))       # unicycle axle centres, m
+        self.theta = np.zeros((B, N))      # headings, rad
+        self.est = np.zeros((B, N, 3))     # reference estimates s^r_i
+        self.ref = np.zeros((B, 3))        # the reference s^r itself
+        self.t = np.zeros(B, dtype=int)    # steps taken in the current episode
+        self.prev_nearest = np.zeros((B, N))
+
+    # ---- sizes ----------------------------------------------------------------------------
+    @property
+    def obs_dim(self) -> int:
+        """O, the length of one robot's observation."""
+        base = 4 + 4 * (self.N - 1) if self.config.observation == "neighbours" else 6
+        return base + (4 if self.config.robot == "unicycle" else 0)
+
+    act_dim = 2
+
+    # ---- reset ----------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None,
+              random_prob: float | None = None) -> np.ndarray:
+        """Start the environments selected by ``mask`` (B,) bool (default: all) anew.
+
+        A fraction ``random_prob`` (default ``config.random_start_prob``) starts from random
+        positions, the rest from the scenario's. Returns the observations of *all* B
+        environments, (B, N, O).
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        cfg, sc = self.config, self.scenario
+        mask = np.ones(self.B, bool) if mask is None else np.asarray(mask, bool)
+        if mask.shape != (self.B,):
+            raise ValueError(f"mask must have shape (B,) = ({self.B},), got {mask.shape}")
+        idx = np.flatnonzero(mask)
+        k = len(idx)
+        if k == 0:
+            return self.observe()
+        prob = cfg.random_start_prob if random_prob is None else random_prob
+        p = np.broadcast_to(sc.initial_positions, (k, self.N, 2)).copy()
+        rand = rng.random(k) < prob
+        if rand.any():
+            p[rand] = random_positions(rng, int(rand.sum()), self.N, cfg.random_half_width,
+                                       cfg.random_min_separation)
+        if cfg.random_headings:
+            theta = rng.uniform(-np.pi, np.pi, (k, self.N))
+        else:
+            theta = np.broadcast_to(sc.initial_headings, (k, self.N)).copy()
+        self.set_state(idx, p, theta)
+        return self.observe()
+
+    def set_state(self, idx, p: np.ndarray, theta: np.ndarray) -> None:
+        """Place environments ``idx`` at rest with off-axle points p (k, N, 2) and headings theta (k, N)."""
+        idx = np.atleast_1d(idx)
+        p, theta = np.asarray(p, float), np.asarray(theta, float)
+        if p.shape != (len(idx), self.N, 2) or theta.shape != (len(idx), self.N):
+            raise ValueError(f"need p ({len(idx)}, {self.N}, 2) and theta ({len(idx)}, {self.N}), "
+                             f"got {p.shape} and {theta.shape}")
+        sc, d = self.scenario, self.config.off_axle
+        self.p[idx] = p
+        self.theta[idx] = theta
+        self.r[idx] = p - d * heading_vector(theta)
+        self.q[idx] = 0.0
+        self.vel[idx] = 0.0
+        self.t[idx] = 0
+        self.ref[idx] = sc.reference
+        if self.config.initial_estimate == "reference":
+            self.est[idx] = sc.reference
+        else:
+            self.est[idx] = np.concatenate([p, theta[..., None]], -1)
+            if self.consensus.pinned:
+                self.est[idx[:, None], np.flatnonzero(self.consensus.gains)] = sc.reference
+        self.prev_nearest[idx] = pair_distances(self.p[idx]).min(-1)
+
+    # ---- step -----------------------------------------------------------------------------
+    def step(self, action: np.ndarray):
+        """Advance every environment by one control step of ``dt`` seconds.
+
+        Parameters
+        ----------
+        action : (B, N, 2) policy outputs in [-1, 1] (values outside are clipped), the
+            acceleration in units of ``a_max``, in the frame of robot i's reference estimate
+            (rotated by theta_ci into the world; the identity for the paper's theta_c = 0)
+
+        Returns
+        -------
+        obs : (B, N, O) observations after the step (before any reset)
+        reward : (B, N) Eq. (16)
+        terminal : (B, N) bool, robot i collided (its critic target must not bootstrap)
+        ended : (B,) bool, the episode of that environment is over (collision or time limit)
+        info : dict with "collided" (B, N), "nearest" (B, N) nearest-neighbour distances (m)
+        """
+        action = np.asarray(action)
+        if action.shape != (self.B, self.N, 2):
+            raise ValueError(f"action must have shape (B, N, 2) = ({self.B}, {self.N}, 2), got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError("action contains NaN or inf")
+        cfg, sc = self.config, self.scenario
+        # the action is given in the frame of the robot's reference estimate, like its observation
+        accel = np.einsum("bnij,bnj->bni", rotation(self.est[..., 2]), cfg.a_max * np.clip(action, -1.0, 1.0))
+        p_old = self.p
+        if cfg.robot == "point":
+            self.p, self.q = double_integrator_step(self.p, self.q, accel, cfg.dt, sc.v_max)
+            self.vel = self.q
+        else:
+            self.q = clip_speed(self.q + accel * cfg.dt, sc.v_max)
+            self.r, self.theta, _ = unicycle_step(self.r, self.theta, self.q, cfg.dt, cfg.off_axle,
+                                                  sc.v_max, cfg.w_max, cfg.substeps)
+            self.p = off_axle_point(self.r, self.theta, cfg.off_axle)
+            self.vel = (self.p - p_old) / cfg.dt
+        # estimates mix with the reference of this step, then both advance by dt v^r together
+        self.est = self.consensus.step(self.est, self.ref, sc.reference_velocity, cfg.dt)
+        self.ref = self.ref + cfg.dt * sc.reference_velocity
+        self.ref[:, 2] = wrap_angle(self.ref[:, 2])
+        nearest = pair_distances(self.p).min(-1)
+        collided = self._collided(nearest)
+        err = desired_positions(self.est, sc.offsets) - self.p
+        reward = np.where(collided, cfg.collision_reward, -np.abs(err).sum(-1))
+        self.prev_nearest = nearest
+        self.t += 1
+        ended = collided.any(1) | (self.t >= cfg.episode_steps)
+        return self.observe(), reward, collided, ended, {"collided": collided, "nearest": nearest}
+
+    def _collided(self, nearest: np.ndarray) -> np.ndarray:
+        """(B, N) bool: which robots collide this step under ``config.collision_rule``."""
+        rule, d = self.config.collision_rule, self.scenario.safe_distance
+        if rule == "literal":
+            return nearest < d
+        if rule == "radius":
+            return nearest < self.config.collision_radius
+        return (nearest < d) & (nearest < self.prev_nearest)
+
+    # ---- observations ---------------------------------------------------------------------
+    def desired(self) -> np.ndarray:
+        """Desired positions p^d (B, N, 2) from each robot's reference estimate, Eq. (15)."""
+        return desired_positions(self.est, self.scenario.offsets)
+
+    def observe(self) -> np.ndarray:
+        """Observations (B, N, O) of the current state; see the table in the module docstring."""
+        Rt = rotation(-self.est[..., 2])                             # (B, N, 2, 2) world -> frame_i
+        to_frame = lambda v: np.einsum("bnij,bn...j->bn...i", Rt, v)
+        err = self.desired() - self.p
+        if self.config.observation == "neighbours":
+            rel_p = self.p[:, self.others] - self.p[:, :, None]      # (B, N, N-1, 2)
+            rel_v = self.vel[:, self.others] - self.vel[:, :, None]
+            B = self.B
+            parts = [to_frame(self.q), to_frame(err), to_frame(rel_p).reshape(B, self.N, -1),
+                     to_frame(rel_v).reshape(B, self.N, -1)]
+        else:
+            parts = [to_frame(self.p - self.est[..., :2]), to_frame(self.q), to_frame(err)]
+        if self.config.robot == "unicycle":
+            rel_heading = self.theta - self.est[..., 2]
+            parts += [to_frame(self.vel), np.cos(rel_heading)[..., None], np.sin(rel_heading)[..., None]]
+        return np.concatenate(parts, -1)

@@ -1,0 +1,115 @@
+"""Consensus on the reference and Eq. (15), against their defining equations and invariants."""
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from formation_np.consensus import Consensus, desired_positions, graph_edges, laplacian, adjacency, rotation
+
+graphs = st.sampled_from(["ring", "complete", "path"])
+
+
+@given(graphs, st.integers(2, 7), st.integers(0, 2**31), st.floats(0.05, 0.9))
+def test_pinned_consensus_reaches_reference_at_predicted_rate(graph, n, seed, frac):
+    rng = np.random.default_rng(seed)
+    probe = Consensus.build(n, graph, leaders=[int(rng.integers(n))], eps=1e-3)
+    lam_max = np.linalg.eigvalsh(probe.matrix).max()
+    cons = Consensus.build(n, graph, leaders=probe.gains.nonzero()[0], eps=frac * 2 / lam_max)
+    ref = np.array([0.5, -1.0, 0.3])
+    est = ref + rng.uniform(-1, 1, (1, n, 3))
+    errs = []
+    for _ in range(60):
+        est = cons.step(est, ref)
+        errs.append(np.linalg.norm(est - ref))
+    assert cons.rate < 1
+    # the error never grows faster than the spectral bound, and it ends near zero
+    for k in range(len(errs) - 1):
+        assert errs[k + 1] <= cons.rate * errs[k] * (1 + 1e-9) + 1e-12
+    assert errs[-1] <= errs[0] * cons.rate ** 59 * (1 + 1e-6) + 1e-12
+
+
+def test_rate_is_tight_for_the_slowest_mode():
+    cons = Consensus.build(4, "path", leaders=[0], eps=0.3)
+    lam, V = np.linalg.eigh(cons.matrix)
+    k = np.argmax(np.abs(1 - 0.3 * lam))
+    est = np.zeros((1, 4, 3))
+    est[0, :, 0] = V[:, k]
+    e1 = cons.step(est, np.zeros(3))
+    assert np.linalg.norm(e1) == pytest.approx(cons.rate * np.linalg.norm(est), rel=1e-12)
+
+
+@given(graphs, st.integers(2, 6), st.integers(0, 2**31))
+def test_average_consensus_preserves_mean_and_converges(graph, n, seed):
+    rng = np.random.default_rng(seed)
+    cons = Consensus.build(n, graph, leaders=(), eps=0.2)
+    est = np.zeros((1, n, 3))
+    est[0, :, :2] = rng.uniform(-2, 2, (n, 2))
+    est[0, :, 2] = rng.uniform(-1, 1, n)        # headings within (-pi, pi) without wrap
+    mean = est[0].mean(0)
+    for _ in range(400):
+        est = cons.step(est)
+        np.testing.assert_allclose(est[0].mean(0), mean, atol=1e-9)
+    np.testing.assert_allclose(est[0], np.broadcast_to(mean, (n, 3)), atol=1e-4)
+
+
+def test_headings_average_across_pi():
+    cons = Consensus.build(2, "path", leaders=(), eps=0.25)
+    est = np.zeros((1, 2, 3))
+    est[0, :, 2] = [np.pi - 0.1, -np.pi + 0.1]
+    for _ in range(100):
+        est = cons.step(est)
+    assert np.allclose(np.abs(est[0, :, 2]), np.pi, atol=1e-6)   # pi, not 0
+
+
+def test_moving_reference_tracked_with_feedforward():
+    cons = Consensus.build(4, "ring", leaders=[0], eps=0.25)
+    ref, vel, dt = np.array([0.0, 0.0, 0.0]), np.array([0.3, -0.1, 0.05]), 0.2
+    est = np.zeros((1, 4, 3)) + np.array([1.0, 1.0, 0.5])
+    for _ in range(200):
+        est = cons.step(est, ref, vel, dt)
+        ref = ref + dt * vel
+    e0 = np.linalg.norm(np.zeros((4, 3)) + [1.0, 1.0, 0.5])
+    assert np.linalg.norm(est[0] - ref) <= e0 * cons.rate ** 200 * (1 + 1e-6)   # as if static
+    lag = Consensus.build(4, "ring", leaders=[0], eps=0.25, feedforward=False)
+    est2, ref2 = np.zeros((1, 4, 3)), np.zeros(3)
+    for _ in range(200):
+        est2 = lag.step(est2, ref2, vel, dt)
+        ref2 = ref2 + dt * vel
+    assert np.abs(est2[0, 1:, :2] - ref2[:2]).max() > 1e-3     # followers lag without it
+
+
+def test_unreached_component_and_unstable_step_are_rejected():
+    with pytest.raises(ValueError, match=r"agents \[2, 3\] form a component"):
+        Consensus.build(4, [[0, 1], [2, 3]], leaders=[0])
+    with pytest.raises(ValueError, match="eps = 0.9 diverges"):
+        Consensus.build(4, "complete", leaders=[0], eps=0.9)
+    with pytest.raises(ValueError, match="graph edge"):
+        graph_edges([[0, 5]], 4)
+    with pytest.raises(ValueError, match="graph must be one of"):
+        graph_edges("star", 4)
+    with pytest.raises(ValueError, match="est must have shape"):
+        Consensus.build(3).step(np.zeros((1, 4, 3)), np.zeros(3))
+
+
+def test_laplacian_properties():
+    L = laplacian(adjacency(5, graph_edges("ring", 5)))
+    np.testing.assert_allclose(L.sum(1), 0)
+    assert np.linalg.eigvalsh(L).min() > -1e-12
+
+
+@given(st.floats(-5, 5), st.floats(-5, 5), st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi),
+       st.integers(0, 2**31))
+def test_eq15_moves_with_the_reference(x, y, th, dth, seed):
+    """Translating and rotating the reference moves the desired positions by that same transform."""
+    offsets = np.random.default_rng(seed).uniform(-2, 2, (4, 2))
+    est = np.broadcast_to([0.0, 0.0, th], (4, 3)).copy()
+    base = desired_positions(est, offsets)
+    moved = desired_positions(est + [x, y, dth], offsets)
+    expect = (rotation(np.array(dth)) @ base.T).T + [x, y]
+    np.testing.assert_allclose(moved, expect, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(moved - [x, y], axis=1), np.linalg.norm(offsets, axis=1), atol=1e-9)
+
+
+def test_eq15_hand_worked():
+    est = np.array([[1.0, 2.0, np.pi / 2]])
+    np.testing.assert_allclose(desired_positions(est, np.array([[1.5, 0.0]])), [[1.0, 3.5]], atol=1e-12)

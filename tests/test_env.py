@@ -1,0 +1,203 @@
+"""The formation world: reward (16), collision rule (§6.4), batching, observations, scenarios."""
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from formation_np.config import EnvConfig
+from formation_np.env import FormationEnv
+from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions
+
+RNG = lambda s=0: np.random.default_rng(s)
+
+
+def paper_env(B=1, **cfg):
+    cfg.setdefault("random_headings", False)
+    env = FormationEnv(config=EnvConfig(**cfg), n_envs=B)
+    env.reset(RNG(), random_prob=0.0)
+    return env
+
+
+def test_paper_start_does_not_end_at_step_0_but_literal_rule_does():
+    env = paper_env(robot="point")
+    assert env.prev_nearest.min() == pytest.approx(np.hypot(2.135 - 1.78, 2.135 - 1.80))   # 0.49 m
+    _, _, term, ended, _ = env.step(np.zeros((1, 4, 2)))
+    assert not ended.any() and not term.any()
+    lit = paper_env(robot="point", collision_rule="literal")
+    _, r, term, ended, _ = lit.step(np.zeros((1, 4, 2)))
+    assert ended[0] and term[0, 1] and term[0, 3] and r[0, 1] == -10.0
+
+
+def test_reward_on_hand_worked_case():
+    env = paper_env(robot="point")
+    _, r, _, _, _ = env.step(np.zeros((1, 4, 2)))       # at rest: r_i = -(|dx| + |dy|)
+    starts, targets = np.array(paper_scenario().initial_positions), np.array(paper_scenario().offsets)
+    np.testing.assert_allclose(r[0], -np.abs(targets - starts).sum(1))
+    np.testing.assert_allclose(r[0, 0], -(abs(1.5 + 1.83) + abs(1.5 + 1.82)))
+
+
+def test_head_on_approach_triggers_collision_and_ends_episode():
+    sc = Scenario(initial_positions=[[-1.0, 0.0], [1.0, 0.0]], offsets=[[1.0, 0.0], [-1.0, 0.0]])
+    env = FormationEnv(sc, EnvConfig(robot="point", random_headings=False), 1)
+    env.reset(RNG(), random_prob=0.0)
+    push = np.array([[[1.0, 0.0], [-1.0, 0.0]]])
+    for k in range(20):
+        _, r, term, ended, info = env.step(push)
+        if ended[0]:
+            break
+    assert ended[0] and term[0].all() and np.all(r[0] == -10.0)
+    assert info["nearest"][0, 0] < 0.6
+
+
+def test_time_limit_ends_without_terminal():
+    env = paper_env(robot="point", episode_steps=3)
+    for _ in range(3):
+        _, _, term, ended, _ = env.step(np.zeros((1, 4, 2)))
+    assert ended[0] and not term.any()
+
+
+@given(st.sampled_from(["point", "unicycle"]), st.sampled_from(["neighbours", "paper"]),
+       st.integers(0, 2**31))
+def test_batched_equals_one_by_one(robot, obs, seed):
+    rng = RNG(seed)
+    B = 3
+    cfg = EnvConfig(robot=robot, observation=obs)
+    p = random_positions(rng, B, 4)
+    th = rng.uniform(-np.pi, np.pi, (B, 4))
+    acts = rng.uniform(-1.5, 1.5, (5, B, 4, 2))
+    big = FormationEnv(config=cfg, n_envs=B)
+    big.set_state(np.arange(B), p, th)
+    outs = [big.step(a) for a in acts]
+    for b in range(B):
+        one = FormationEnv(config=cfg, n_envs=1)
+        one.set_state([0], p[b:b + 1], th[b:b + 1])
+        for k, a in enumerate(acts):
+            o, r, term, ended, _ = one.step(a[b:b + 1])
+            np.testing.assert_allclose(o[0], outs[k][0][b], atol=1e-12)
+            np.testing.assert_allclose(r[0], outs[k][1][b], atol=1e-12)
+            assert (term[0] == outs[k][2][b]).all() and ended[0] == outs[k][3][b]
+
+
+@given(st.floats(-3, 3), st.floats(-3, 3), st.floats(-np.pi, np.pi), st.sampled_from(["point", "unicycle"]))
+def test_observation_invariant_to_shifted_rotated_reference(x, y, th, robot):
+    """The whole task moved by a rigid transform gives the same observations."""
+    base = paper_scenario()
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    moved = Scenario(initial_positions=base.initial_positions @ R.T + [x, y], offsets=base.offsets,
+                     initial_headings=base.initial_headings + th, reference=[x, y, th])
+    envs = []
+    for sc in (base, moved):
+        e = FormationEnv(sc, EnvConfig(robot=robot, random_headings=False), 1)
+        envs.append((e, e.reset(RNG(), random_prob=0.0)))
+    np.testing.assert_allclose(envs[0][1], envs[1][1], atol=1e-9)
+    a = RNG(1).uniform(-1, 1, (1, 4, 2))
+    o0, o1 = envs[0][0].step(a)[0], envs[1][0].step(a)[0]
+    np.testing.assert_allclose(o0, o1, atol=1e-9)
+
+
+def test_observation_slices_match_docstring_table():
+    env = paper_env(robot="unicycle")
+    o = env.observe()[0]
+    assert o.shape == (4, 20) == (4, env.obs_dim)
+    np.testing.assert_allclose(o[0, 2:4], env.desired()[0, 0] - env.p[0, 0])      # theta_c = 0
+    np.testing.assert_allclose(o[0, 4:6], env.p[0, 1] - env.p[0, 0])
+    np.testing.assert_allclose(o[0, 18:20], [1.0, 0.0])                           # heading 0
+    assert FormationEnv(config=EnvConfig(robot="point", observation="paper")).obs_dim == 6
+
+
+def test_unicycle_limits_hold_in_env():
+    env = paper_env(B=4, robot="unicycle")
+    env.reset(RNG(3), random_prob=1.0)
+    for _ in range(30):
+        th = env.theta.copy()
+        r = env.r.copy()
+        env.step(RNG().uniform(-5, 5, (4, 4, 2)))
+        dth = (env.theta - th + np.pi) % (2 * np.pi) - np.pi
+        assert np.all(np.abs(dth) <= 0.2 * 1.0 + 1e-9)
+        assert np.all(np.linalg.norm(env.r - r, axis=-1) <= 0.2 * 1.0 + 1e-9)
+
+
+def test_consensus_in_env_converges_from_own_estimates():
+    env = paper_env(robot="point", initial_estimate="own", episode_steps=500)
+    for _ in range(300):
+        env.step(np.zeros((1, 4, 2)))
+    np.testing.assert_allclose(env.est[0], np.zeros((4, 3)), atol=1e-3)
+
+
+def test_moving_reference_moves_the_targets():
+    sc = Scenario(reference_velocity=[0.1, 0.0, 0.0])
+    env = FormationEnv(sc, EnvConfig(robot="point", random_headings=False), 1)
+    env.reset(RNG(), random_prob=0.0)
+    for _ in range(10):
+        env.step(np.zeros((1, 4, 2)))
+    np.testing.assert_allclose(env.desired()[0], np.array(sc.offsets) + [0.2, 0.0], atol=1e-9)
+
+
+def test_bad_actions_and_arguments():
+    env = paper_env()
+    with pytest.raises(ValueError, match=r"action must have shape \(B, N, 2\) = \(1, 4, 2\)"):
+        env.step(np.zeros((1, 3, 2)))
+    bad = np.zeros((1, 4, 2))
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env.step(bad)
+    bad[0, 0, 0] = np.inf
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="robot must be one of"):
+        EnvConfig(robot="tank")
+    with pytest.raises(ValueError, match="collision_rule"):
+        EnvConfig(collision_rule="soft")
+    with pytest.raises(ValueError, match="safe_distance"):
+        Scenario(safe_distance=-0.6)
+    with pytest.raises(ValueError, match="offsets must have one"):
+        Scenario(offsets=[[1, 1]] * 3)
+    with pytest.raises(ValueError, match="N >= 2"):
+        Scenario(initial_positions=[[0, 0]], offsets=[[0, 0]])
+    with pytest.raises(ValueError, match="n_envs"):
+        FormationEnv(n_envs=0)
+
+
+def write(tmp_path, obj, text=None):
+    f = tmp_path / "s.json"
+    f.write_text(text if text is not None else json.dumps(obj))
+    return f
+
+
+def test_scenario_file_round_trip_any_n(tmp_path):
+    ang = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    hexagon = np.stack([np.cos(ang), np.sin(ang)], 1) * 1.5
+    f = write(tmp_path, {"initial_positions": (hexagon * 1.6).tolist(), "offsets": hexagon.tolist(),
+                         "graph": "complete", "safe_distance": 0.5, "reference": [1, 2, 0.3]})
+    sc = load_scenario(f)
+    assert sc.n_agents == 6 and sc.safe_distance == 0.5
+    env = FormationEnv(sc, EnvConfig(robot="point"), 2)
+    assert env.reset(RNG()).shape == (2, 6, env.obs_dim) and env.obs_dim == 24
+
+
+@pytest.mark.parametrize("obj, text, match", [
+    ({"offsets": [[0, 0], [1, 1]]}, None, "missing key 'initial_positions'"),
+    ({"initial_positions": [[0, 0], [1, 1]], "offsets": [[0, 0]]}, None, "offsets must have one"),
+    ({"initial_positions": [[0, 0], [1, 1]], "offsets": [[0, 0], [1, 1]], "speed": 2}, None, "unknown key"),
+    ({"initial_positions": [[0, 0], [1, 1]], "offsets": [[0, 0], [1, 1]], "v_max": "fast"}, None, "'v_max' must be a number"),
+    ({"initial_positions": [[0, 0], [1, "a"]], "offsets": [[0, 0], [1, 1]]}, None, "'initial_positions' must hold numbers"),
+    ({"initial_positions": [[0, 0], [1, 1]], "offsets": [[0, 0], [1, 1]], "reference": [0, 0]}, None, "reference must be"),
+    ({"initial_positions": [[0, 0], [1, 1]], "offsets": [[0, 0], [1, 1]], "graph": [[0, 3]]}, None, "graph edge"),
+    (None, "{not json", "not valid JSON"),
+    (None, "[1, 2]", "must hold a JSON object"),
+])
+def test_malformed_scenario_files(tmp_path, obj, text, match):
+    with pytest.raises(ValueError, match=match):
+        load_scenario(write(tmp_path, obj, text))
+
+
+def test_random_starts_respect_separation_and_seed():
+    a = random_positions(RNG(5), 20, 4, 2.5, 0.8)
+    b = random_positions(RNG(5), 20, 4, 2.5, 0.8)
+    np.testing.assert_array_equal(a, b)
+    d = np.linalg.norm(a[:, :, None] - a[:, None], axis=-1) + np.eye(4) * 9
+    assert d.min() >= 0.8 and np.abs(a).max() <= 2.5
+    with pytest.raises(ValueError, match="could not place"):
+        random_positions(RNG(), 1, 30, 0.5, 0.8, max_tries=20)
