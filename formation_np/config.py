@@ -112,3 +112,122 @@ def field_docs(cls) -> dict:
         if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
             out[a.target.id] = " ".join(str(b.value.value).split())
     return {f.name: out.get(f.name, "") for f in fields(cls)}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """MADDPG with policy estimation (Sec. III, Algorithm 1) and its training loop.
+
+    Values the paper does not give (PAPER.md §6.8) follow the MADDPG defaults unless measured
+    otherwise; every difference of a tuned preset from ``paper`` is said in ``PRESETS`` below.
+    """
+
+    env: EnvConfig = EnvConfig()
+    """The world the agents learn in."""
+    gamma: float = 0.001
+    """Discount factor (Table I, §6.3): almost myopic; with the dense reward (16) computed on the
+    next state, the critic is a one-step look-ahead that sees the distance it closes and the -10
+    it would cause."""
+    actor_lr: float = 1e-3
+    """Adam step size of the actors (Table I: 1e-4)."""
+    critic_lr: float = 1e-3
+    """Adam step size of the critics (Table I: 1e-5)."""
+    approx_lr: float = 1e-3
+    """Adam step size of the policy approximators of Eq. (12) (not in the paper)."""
+    batch_size: int = 256
+    """Minibatch S of one update, shared by all agents (Table I: 130)."""
+    hidden: tuple = (64, 64)
+    """Hidden widths of every actor, critic and approximator (MADDPG default: two of 64 ReLU)."""
+    tau: float = 0.01
+    """Soft target update rate, theta' <- tau theta + (1 - tau) theta' (MADDPG default)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in joint transitions (MADDPG default 10^6)."""
+    n_envs: int = 32
+    """Environments stepped at once; each vector step adds n_envs transitions."""
+    updates_per_step: int = 2
+    """Gradient updates of all agents after each vector step."""
+    warmup: int = 5000
+    """Transitions of uniformly random actions before learning starts."""
+    noise_start: float = 0.5
+    """Std of the Gaussian exploration noise N_t on the tanh action at the first transition."""
+    noise_end: float = 0.05
+    """... and after ``noise_decay`` transitions (linear in between)."""
+    noise_decay: int = 300_000
+    """Transitions over which the exploration noise decays."""
+    reward_scale: float = 0.1
+    """Rewards are multiplied by this before they enter the critic targets (keeps Q near 1)."""
+    grad_clip: float = 0.5
+    """Largest gradient norm of each network in one update (per agent, per approximator)."""
+    action_reg: float = 1e-3
+    """Weight of the penalty on the actors' squared pre-tanh outputs (keeps tanh unsaturated)."""
+    entropy_weight: float = 1e-3
+    """lambda of Eq. (12): entropy bonus of the policy approximators."""
+    policy_estimation: bool = True
+    """True: critic targets use agent i's approximations of the others' policies, Eq. (13);
+    False: the others' true target policies (plain MADDPG, for the ablation)."""
+    absorbing_collision: bool = True
+    """A colliding robot's target is r / (1 - gamma), as if it stayed in collision for ever
+    (equals r at gamma = 0.001); False: the plain terminal target y = r."""
+    total_transitions: int = 400_000
+    """Training budget in environment transitions (joint, all agents at once)."""
+    eval_every: int = 10_000
+    """Transitions between deterministic evaluations (paper start + fixed random starts); the
+    best evaluation's weights are kept, since checkpoints swing between evaluations."""
+    eval_random_starts: int = 20
+    """Random starts in each periodic evaluation (besides the paper's)."""
+    dtype: str = "float32"
+    """Floating-point type of the networks during training ("float32" or "float64")."""
+
+    def __post_init__(self):
+        for name in ("actor_lr", "critic_lr", "approx_lr", "reward_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must lie in [0, 1), got {self.gamma}")
+        if not 0.0 <= self.tau <= 1.0:
+            raise ValueError(f"tau must lie in [0, 1], got {self.tau}")
+        for name in ("batch_size", "buffer_size", "n_envs", "updates_per_step", "total_transitions",
+                     "eval_every"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if not self.noise_start >= 0 or not self.noise_end >= 0:
+            raise ValueError("exploration noise must be >= 0")
+        if self.buffer_size < self.n_envs:
+            raise ValueError("buffer_size must hold at least one vector step (n_envs transitions)")
+
+    def replace(self, **changes) -> "TrainConfig":
+        """A copy with some fields changed; ``env=`` may be a dict of EnvConfig changes."""
+        if isinstance(changes.get("env"), dict):
+            changes["env"] = self.env.replace(**changes["env"])
+        return replace(self, **changes)
+
+    def noise(self, transitions: int) -> float:
+        """Exploration std after ``transitions`` transitions (linear decay)."""
+        frac = min(1.0, transitions / max(self.noise_decay, 1))
+        return self.noise_start + frac * (self.noise_end - self.noise_start)
+
+
+#: Named presets. ``paper`` is Table I as written; the others say how they differ from it.
+PRESETS = {
+    "paper": TrainConfig(actor_lr=1e-4, critic_lr=1e-5, approx_lr=1e-4, batch_size=130, gamma=0.001,
+                         env=EnvConfig(robot="unicycle", episode_steps=60)),
+    # tuned: lr 1e-3 everywhere (Table I's 1e-4 / 1e-5 learn too slowly for a minutes budget),
+    # batch 256 over 32 parallel environments, 2 updates a vector step
+    "point": TrainConfig(env=EnvConfig(robot="point", random_headings=False)),
+    "unicycle": TrainConfig(env=EnvConfig(robot="unicycle", a_max=3.0)),
+    # seconds, for tests and the chapters' smoke mode
+    "smoke": TrainConfig(total_transitions=2_000, warmup=500, n_envs=8, batch_size=32,
+                         hidden=(16, 16), eval_every=1_000, eval_random_starts=2, buffer_size=10_000,
+                         env=EnvConfig(robot="point", random_headings=False)),
+}
+DEFAULT_PRESET = "unicycle"
+
+
+def preset(name: str) -> TrainConfig:
+    """The preset called ``name`` (see ``PRESETS``)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]

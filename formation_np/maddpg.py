@@ -1,0 +1,229 @@
+"""MADDPG with policy estimation (Lowe et al. 2017, Sec. 4.2; the paper's Sec. III, Algorithm 1).
+
+Every agent i has an actor mu_i(o_i), a centralised critic Q_i(s, a_1..a_N) with s the joint
+observation, and for every other agent j an approximation mu^_i^j of j's policy. One update, on
+a minibatch of S joint transitions shared by all agents:
+
+1. **Approximators**, Eq. (12): a diagonal Gaussian N(tanh(m), exp(ls)^2) over j's replayed
+   (noisy, squashed) action, fitted by L = -E[log mu^_i^j(a_j | o_j) + lambda H(mu^_i^j)].
+2. **Critic target**, Eq. (13): y_i = r_i + gamma Q'_i(s', a'_1..a'_N), with a'_i = mu'_i(o'_i)
+   (agent i's own target actor) and a'_j = the mean of agent i's *target approximator* of j.
+   With ``policy_estimation=False`` a'_j = mu'_j(o'_j), the true target policies (plain MADDPG).
+3. **Critic**, Eq. (11): minimise (Q_i(s, a) - y_i)^2.
+4. **Actor**, Eq. (10): ascend Q_i(s, a_1, .., mu_i(o_i), .., a_N), the others' actions taken from
+   the replay sample; dQ/da_i is back-propagated through the critic into the actor.
+5. **Targets**: theta' <- tau theta + (1 - tau) theta' for actors, critics and approximators.
+
+All N actors are one stacked :class:`~formation_np.nn.MLP` (K = N), as are the N critics and
+the N(N-1) approximators, so each step above is one batched forward/backward with no Python loop
+over agents. Approximator k = i (N-1) + m belongs to agent i and models agent ``others[i][m]``.
+Shapes: S batch, N agents, O observation, A action; critic input D = N (O + A), laid out as
+[o_1 .. o_N, a_1 .. a_N].
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from formation_np.config import TrainConfig
+from formation_np.distributions import (clamp_log_std, gaussian_entropy, gaussian_log_prob,
+                                        gaussian_log_prob_grads)
+from formation_np.nn import MLP, mse
+from formation_np.optim import Adam, clip_grad_norm, soft_update
+from formation_np.replay import Batch
+
+NETWORKS = ("actors", "critics", "approx")
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or inf; training must stop."""
+
+
+class MADDPG:
+    """N agents learning together by MADDPG with policy estimation.
+
+    Parameters
+    ----------
+    n_agents, obs_dim, act_dim : N, O, A
+    config : the learner's settings (learning rates, gamma, tau, ...)
+    rng : numpy.random.Generator for the initial weights
+    """
+
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig,
+                 rng: np.random.Generator):
+        if n_agents < 2:
+            raise ValueError(f"MADDPG needs n_agents >= 2, got {n_agents}")
+        N, O, A = self.N, self.O, self.A = int(n_agents), int(obs_dim), int(act_dim)
+        self.config = cfg = config
+        dt = np.dtype(cfg.dtype)
+        H = tuple(cfg.hidden)
+        # actors output the pre-tanh u; a = tanh(u) is applied here so u can be penalised
+        self.actors = MLP((O, *H, A), N, rng=rng, dtype=dt)
+        self.critics = MLP((N * (O + A), *H, 1), N, rng=rng, dtype=dt)
+        self.approx = MLP((O, *H, 2 * A), N * (N - 1), rng=rng, dtype=dt)
+        self.targets = {name: getattr(self, name).copy() for name in NETWORKS}
+        self.opts = {"actors": Adam(self.actors.params, cfg.actor_lr),
+                     "critics": Adam(self.critics.params, cfg.critic_lr),
+                     "approx": Adam(self.approx.params, cfg.approx_lr)}
+        others = np.array([[j for j in range(N) if j != i] for i in range(N)], int).reshape(N, N - 1)
+        self.others = others
+        self.modelled = others.reshape(-1)                       # (N(N-1),) agent each approx models
+        # slot[i, j]: which row of [target actors (N) ; target approximators (N(N-1))] gives a'_j
+        # in critic i's target, Eq. (13): its own target actor for j == i, else its approximation
+        slot = np.empty((N, N), int)
+        for i in range(N):
+            slot[i, i] = i
+            for m, j in enumerate(others[i]):
+                slot[i, j] = N + i * (N - 1) + m if cfg.policy_estimation else j
+        self.slot = slot
+        self.updates = 0
+
+    # ---- acting ---------------------------------------------------------------------------
+    def act(self, obs: np.ndarray, noise: float = 0.0, rng: np.random.Generator | None = None):
+        """Actions a_i = tanh(mu_i(o_i)) + N(0, noise^2), clipped to [-1, 1].
+
+        obs : (B, N, O) -> actions (B, N, A)
+        """
+        if obs.ndim != 3 or obs.shape[1:] != (self.N, self.O):
+            raise ValueError(f"obs must have shape (B, {self.N}, {self.O}), got {obs.shape}")
+        a = np.tanh(self.actors(obs.transpose(1, 0, 2).astype(self.actors.dtype))).transpose(1, 0, 2)
+        if noise > 0:
+            if rng is None:
+                raise ValueError("exploration noise needs an rng")
+            a = np.clip(a + noise * rng.standard_normal(a.shape), -1.0, 1.0)
+        return a.astype(np.float64)
+
+    def approx_mean(self, obs: np.ndarray) -> np.ndarray:
+        """Agent i's estimate of agent j's action (mean of mu^_i^j), (B, N, N-1, A) for
+        obs (B, N, O); entry [b, i, m] models agent ``others[i][m]``."""
+        x = obs[:, self.modelled].transpose(1, 0, 2).astype(self.approx.dtype)
+        m = np.tanh(self.approx(x)[..., :self.A])                        # (N(N-1), B, A)
+        return m.transpose(1, 0, 2).reshape(obs.shape[0], self.N, self.N - 1, self.A)
+
+    # ---- one update -----------------------------------------------------------------------
+    def update(self, batch: Batch) -> dict:
+        """One update of every agent on ``batch`` (steps 1-5 of the module docstring).
+
+        Returns a dict of the losses (floats): "critic", "actor", "approx", "approx_error"
+        (mean |mu^_i^j(o_j) - mu_j(o_j)| over the batch), "q" (mean Q of the replayed actions).
+        """
+        cfg, N, O, A = self.config, self.N, self.O, self.A
+        dt = self.actors.dtype
+        obs, act, rew, next_obs, done = (np.asarray(x, dt) for x in batch)
+        S = obs.shape[0]
+        if obs.shape != (S, N, O) or act.shape != (S, N, A):
+            raise ValueError(f"batch must hold obs (S, {N}, {O}) and act (S, {N}, {A}), got "
+                             f"{obs.shape} and {act.shape}")
+        obs_k, next_k = obs.transpose(1, 0, 2), next_obs.transpose(1, 0, 2)   # (N, S, O)
+        x = np.concatenate([obs.reshape(S, N * O), act.reshape(S, N * A)], 1)   # (S, D)
+        out = {}
+
+        # 1. approximators, Eq. (12)
+        if cfg.policy_estimation:
+            out.update(self._update_approx(obs, act))
+
+        # 2. critic targets, Eq. (13)
+        t = self.targets
+        a_next = np.tanh(t["actors"](next_k))                                # (N, S, A)
+        if cfg.policy_estimation:
+            m_next = np.tanh(t["approx"](next_obs[:, self.modelled].transpose(1, 0, 2))[..., :A])
+            a_next = np.concatenate([a_next, m_next], 0)                      # (N + N(N-1), S, A)
+        a2 = a_next[self.slot].transpose(0, 2, 1, 3).reshape(N, S, N * A)    # critic i's a'
+        s2 = np.broadcast_to(next_obs.reshape(S, N * O), (N, S, N * O))
+        q2 = t["critics"](np.concatenate([s2, a2], 2))                       # (N, S, 1)
+        r = cfg.reward_scale * rew.T[..., None]
+        d = done.T[..., None]
+        y = r + cfg.gamma * (1.0 - d) * q2
+        if cfg.absorbing_collision:
+            y = y + d * (cfg.gamma / (1.0 - cfg.gamma)) * r
+
+        # 3. critics, Eq. (11)
+        xb = np.broadcast_to(x, (N, S, x.shape[1]))
+        q, cache = self.critics.forward(xb)
+        out["critic"], dq = mse(q, y)
+        out["q"] = float(q.mean())
+        self.critics.backward(cache, dq, input_grad=False)
+        self._step("critics", out["critic"])
+
+        # 4. actors, Eq. (10): a_i <- mu_i(o_i) in critic i's input, through the updated critic
+        u, cache_a = self.actors.forward(obs_k)                              # (N, S, A) pre-tanh
+        a_new = np.tanh(u)
+        acts = np.array(np.broadcast_to(act, (N, S, N, A)))                  # critic i's actions
+        own = (np.arange(N), slice(None), np.arange(N))                      # its slot a_i
+        acts[own] = a_new
+        s = np.broadcast_to(obs.reshape(S, N * O), (N, S, N * O))
+        qa, cache_q = self.critics.forward(np.concatenate([s, acts.reshape(N, S, N * A)], 2))
+        out["actor"] = float(-qa.mean(axis=(1, 2)).sum() + cfg.action_reg * (u * u).mean(axis=(1, 2)).sum())
+        dx = self.critics.backward(cache_q, np.full_like(qa, -1.0 / S), param_grads=False)
+        da = dx[..., N * O:].reshape(N, S, N, A)[own]                         # dLoss/da_i, (N, S, A)
+        du = da * (1.0 - a_new * a_new) + (2.0 * cfg.action_reg / (S * A)) * u
+        self.actors.backward(cache_a, du, input_grad=False)
+        self._step("actors", out["actor"])
+        if cfg.policy_estimation:
+            # how far agent i's estimate of j is from j's actual (noise-free) policy on this batch
+            est = np.tanh(self._approx_out[..., :A])
+            out["approx_error"] = float(np.abs(est - a_new[self.modelled]).mean())
+
+        # 5. soft target updates
+        for name in NETWORKS:
+            soft_update(self.targets[name].params, getattr(self, name).params, cfg.tau)
+        self.updates += 1
+        return out
+
+    def _update_approx(self, obs: np.ndarray, act: np.ndarray) -> dict:
+        """Fit every mu^_i^j to agent j's replayed actions, Eq. (12)."""
+        cfg, A = self.config, self.A
+        xo = obs[:, self.modelled].transpose(1, 0, 2)                         # (N(N-1), S, O)
+        target = act[:, self.modelled].transpose(1, 0, 2)                     # (N(N-1), S, A)
+        o, cache = self.approx.forward(xo)
+        self._approx_out = o
+        S = o.shape[1]
+        mean = np.tanh(o[..., :A])
+        log_std, mask = clamp_log_std(o[..., A:])
+        lam = cfg.entropy_weight
+        loss = -(gaussian_log_prob(target, mean, log_std) + lam * gaussian_entropy(log_std)).mean(1).sum()
+        dmean, dls = gaussian_log_prob_grads(target, mean, log_std)
+        dout = np.concatenate([-dmean * (1.0 - mean * mean), -(dls + lam) * mask], -1) / S
+        self.approx.backward(cache, dout.astype(o.dtype), input_grad=False)
+        self._step("approx", float(loss))
+        return {"approx": float(loss)}
+
+    def _step(self, name: str, loss: float) -> None:
+        """Clip each network's gradient, check the loss, take one Adam step."""
+        if not np.isfinite(loss):
+            raise NonFiniteLossError(f"the {name} loss became {loss} at update {self.updates}; "
+                                     "training stopped (lower the learning rates or check the rewards)")
+        net = getattr(self, name)
+        clip_grad_norm(net.grads, self.config.grad_clip)
+        self.opts[name].step(net.grads)
+
+    # ---- weights --------------------------------------------------------------------------
+    def arrays(self) -> dict:
+        """Every array that defines the learner's state (networks, targets, Adam), by name."""
+        out = {}
+        for name in NETWORKS:
+            out[f"{name}.params"] = getattr(self, name).params
+            out[f"{name}.target"] = self.targets[name].params
+            for k, v in self.opts[name].state().items():
+                out[f"{name}.adam.{k}"] = v
+        out["updates"] = np.array(self.updates)
+        return out
+
+    def load_arrays(self, arrays: dict, policy_only: bool = False) -> None:
+        """Restore what :meth:`arrays` wrote; ``policy_only`` loads just the actors."""
+        names = ("actors",) if policy_only else NETWORKS
+        for name in names:
+            for key, dst in ((f"{name}.params", getattr(self, name).params),
+                             (f"{name}.target", self.targets[name].params)):
+                if key not in arrays:
+                    if policy_only and key.endswith("target"):
+                        dst[...] = arrays[f"{name}.params"]
+                        continue
+                    raise ValueError(f"checkpoint has no array {key!r}")
+                if arrays[key].shape != dst.shape:
+                    raise ValueError(f"checkpoint array {key!r} has shape {arrays[key].shape}, "
+                                     f"this configuration needs {dst.shape}")
+                dst[...] = arrays[key]
+            if not policy_only:
+                self.opts[name].load_state({k: arrays[f"{name}.adam.{k}"] for k in ("m", "v", "t")})
+        if not policy_only:
+            self.updates = int(arrays["updates"])
