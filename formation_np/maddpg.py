@@ -103,89 +103,112 @@ class MADDPG:
     def update(self, batch: Batch) -> dict:
         """One update of every agent on ``batch`` (steps 1-5 of the module docstring).
 
-        Returns a dict of the losses (floats): "critic", "actor", "approx", "approx_error"
-        (mean |mu^_i^j(o_j) - mu_j(o_j)| over the batch), "q" (mean Q of the replayed actions).
+        Returns a dict of floats: "approx" (Eq. 12 loss), "critic" (Eq. 11), "actor" (-Q plus
+        the action penalty), "q" (mean Q of the replayed actions) and "approx_error" (mean
+        |mu^_i^j(o_j) - mu_j(o_j)| over the batch: how well agent i knows agent j).
         """
-        cfg, N, O, A = self.config, self.N, self.O, self.A
-        dt = self.actors.dtype
-        obs, act, rew, next_obs, done = (np.asarray(x, dt) for x in batch)
-        S = obs.shape[0]
-        if obs.shape != (S, N, O) or act.shape != (S, N, A):
-            raise ValueError(f"batch must hold obs (S, {N}, {O}) and act (S, {N}, {A}), got "
-                             f"{obs.shape} and {act.shape}")
-        obs_k, next_k = obs.transpose(1, 0, 2), next_obs.transpose(1, 0, 2)   # (N, S, O)
-        x = np.concatenate([obs.reshape(S, N * O), act.reshape(S, N * A)], 1)   # (S, D)
+        obs, act, rew, next_obs, done = self._as_batch(batch)
         out = {}
-
-        # 1. approximators, Eq. (12)
-        if cfg.policy_estimation:
-            out.update(self._update_approx(obs, act))
-
-        # 2. critic targets, Eq. (13)
-        t = self.targets
-        a_next = np.tanh(t["actors"](next_k))                                # (N, S, A)
-        if cfg.policy_estimation:
-            m_next = np.tanh(t["approx"](next_obs[:, self.modelled].transpose(1, 0, 2))[..., :A])
-            a_next = np.concatenate([a_next, m_next], 0)                      # (N + N(N-1), S, A)
-        a2 = a_next[self.slot].transpose(0, 2, 1, 3).reshape(N, S, N * A)    # critic i's a'
-        s2 = np.broadcast_to(next_obs.reshape(S, N * O), (N, S, N * O))
-        q2 = t["critics"](np.concatenate([s2, a2], 2))                       # (N, S, 1)
-        r = cfg.reward_scale * rew.T[..., None]
-        d = done.T[..., None]
-        y = r + cfg.gamma * (1.0 - d) * q2
-        if cfg.absorbing_collision:
-            y = y + d * (cfg.gamma / (1.0 - cfg.gamma)) * r
-
-        # 3. critics, Eq. (11)
-        xb = np.broadcast_to(x, (N, S, x.shape[1]))
-        q, cache = self.critics.forward(xb)
-        out["critic"], dq = mse(q, y)
-        out["q"] = float(q.mean())
-        self.critics.backward(cache, dq, input_grad=False)
+        if self.config.policy_estimation:
+            out["approx"] = self.approx_loss(obs, act)                    # 1. Eq. (12)
+            self._step("approx", out["approx"])
+        y = self.critic_target(next_obs, rew, done)                       # 2. Eq. (13)
+        out["critic"], out["q"] = self.critic_loss(obs, act, y)           # 3. Eq. (11)
         self._step("critics", out["critic"])
-
-        # 4. actors, Eq. (10): a_i <- mu_i(o_i) in critic i's input, through the updated critic
-        u, cache_a = self.actors.forward(obs_k)                              # (N, S, A) pre-tanh
-        a_new = np.tanh(u)
-        acts = np.array(np.broadcast_to(act, (N, S, N, A)))                  # critic i's actions
-        own = (np.arange(N), slice(None), np.arange(N))                      # its slot a_i
-        acts[own] = a_new
-        s = np.broadcast_to(obs.reshape(S, N * O), (N, S, N * O))
-        qa, cache_q = self.critics.forward(np.concatenate([s, acts.reshape(N, S, N * A)], 2))
-        out["actor"] = float(-qa.mean(axis=(1, 2)).sum() + cfg.action_reg * (u * u).mean(axis=(1, 2)).sum())
-        dx = self.critics.backward(cache_q, np.full_like(qa, -1.0 / S), param_grads=False)
-        da = dx[..., N * O:].reshape(N, S, N, A)[own]                         # dLoss/da_i, (N, S, A)
-        du = da * (1.0 - a_new * a_new) + (2.0 * cfg.action_reg / (S * A)) * u
-        self.actors.backward(cache_a, du, input_grad=False)
+        out["actor"], a_new = self.actor_loss(obs, act)                   # 4. Eq. (10)
         self._step("actors", out["actor"])
-        if cfg.policy_estimation:
-            # how far agent i's estimate of j is from j's actual (noise-free) policy on this batch
-            est = np.tanh(self._approx_out[..., :A])
+        if self.config.policy_estimation:
+            est = np.tanh(self._approx_out[..., :self.A])
             out["approx_error"] = float(np.abs(est - a_new[self.modelled]).mean())
-
-        # 5. soft target updates
-        for name in NETWORKS:
-            soft_update(self.targets[name].params, getattr(self, name).params, cfg.tau)
+        for name in NETWORKS:                                             # 5. targets
+            soft_update(self.targets[name].params, getattr(self, name).params, self.config.tau)
         self.updates += 1
         return out
 
-    def _update_approx(self, obs: np.ndarray, act: np.ndarray) -> dict:
-        """Fit every mu^_i^j to agent j's replayed actions, Eq. (12)."""
-        cfg, A = self.config, self.A
-        xo = obs[:, self.modelled].transpose(1, 0, 2)                         # (N(N-1), S, O)
-        target = act[:, self.modelled].transpose(1, 0, 2)                     # (N(N-1), S, A)
+    def _as_batch(self, batch: Batch):
+        N, O, A = self.N, self.O, self.A
+        obs, act, rew, next_obs, done = (np.asarray(x, self.actors.dtype) for x in batch)
+        S = obs.shape[0]
+        if (obs.shape != (S, N, O) or next_obs.shape != (S, N, O) or act.shape != (S, N, A)
+                or rew.shape != (S, N) or done.shape != (S, N)):
+            raise ValueError(f"batch must hold obs and next_obs (S, {N}, {O}), act (S, {N}, {A}), "
+                             f"rew and done (S, {N}); got {obs.shape}, {act.shape}, {rew.shape}")
+        return obs, act, rew, next_obs, done
+
+    def _critic_input(self, obs: np.ndarray, acts: np.ndarray) -> np.ndarray:
+        """[o_1 .. o_N, a_1 .. a_N] for each critic: obs (S, N, O) shared, acts (N, S, N, A)
+        critic i's own view of the actions -> (N, S, D)."""
+        N, S = self.N, obs.shape[0]
+        s = np.broadcast_to(obs.reshape(S, -1), (N, S, obs.shape[1] * obs.shape[2]))
+        return np.concatenate([s, acts.reshape(N, S, -1)], 2)
+
+    def approx_loss(self, obs: np.ndarray, act: np.ndarray) -> float:
+        """Eq. (12) summed over the N(N-1) approximators; leaves its gradient in ``approx.grads``.
+
+        Per approximator: L = -mean_S [log N(a_j; tanh(m), exp(ls)^2) + lambda H]."""
+        A, lam = self.A, self.config.entropy_weight
+        xo = obs[:, self.modelled].transpose(1, 0, 2)                     # (N(N-1), S, O)
+        target = act[:, self.modelled].transpose(1, 0, 2)                 # (N(N-1), S, A)
         o, cache = self.approx.forward(xo)
         self._approx_out = o
         S = o.shape[1]
         mean = np.tanh(o[..., :A])
         log_std, mask = clamp_log_std(o[..., A:])
-        lam = cfg.entropy_weight
         loss = -(gaussian_log_prob(target, mean, log_std) + lam * gaussian_entropy(log_std)).mean(1).sum()
         dmean, dls = gaussian_log_prob_grads(target, mean, log_std)
         dout = np.concatenate([-dmean * (1.0 - mean * mean), -(dls + lam) * mask], -1) / S
         self.approx.backward(cache, dout.astype(o.dtype), input_grad=False)
-        self._step("approx", float(loss))
-        return {"approx": float(loss)}
+        return float(loss)
+
+    def critic_target(self, next_obs: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Eq. (13): y_i = c r_i + gamma (1 - d_i) Q'_i(s', a'), (N, S, 1), c = reward_scale.
+
+        a'_i is agent i's own target actor; a'_j (j != i) the mean of its target approximator of
+        j (or j's true target actor when ``policy_estimation`` is False). A colliding robot
+        (d_i = 1) gets the absorbing value c r_i / (1 - gamma) if ``absorbing_collision``."""
+        cfg, N, A = self.config, self.N, self.A
+        t = self.targets
+        a_next = np.tanh(t["actors"](next_obs.transpose(1, 0, 2)))         # (N, S, A)
+        if cfg.policy_estimation:
+            m_next = np.tanh(t["approx"](next_obs[:, self.modelled].transpose(1, 0, 2))[..., :A])
+            a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
+        a2 = a_next[self.slot].transpose(0, 2, 1, 3)                       # (N, S, N, A)
+        q2 = t["critics"](self._critic_input(next_obs, a2))                # (N, S, 1)
+        r = cfg.reward_scale * rew.T[..., None]
+        d = done.T[..., None]
+        y = r + cfg.gamma * (1.0 - d) * q2
+        if cfg.absorbing_collision:
+            y = y + d * (cfg.gamma / (1.0 - cfg.gamma)) * r
+        return y
+
+    def critic_loss(self, obs: np.ndarray, act: np.ndarray, y: np.ndarray):
+        """Eq. (11), summed over the N critics; leaves its gradient in ``critics.grads``.
+        Returns (loss, mean Q)."""
+        N, S = self.N, obs.shape[0]
+        q, cache = self.critics.forward(self._critic_input(obs, np.broadcast_to(act, (N, *act.shape))))
+        loss, dq = mse(q, y)
+        self.critics.backward(cache, dq, input_grad=False)
+        return loss, float(q.mean())
+
+    def actor_loss(self, obs: np.ndarray, act: np.ndarray):
+        """Eq. (10) as a loss: sum_i -mean_S Q_i(s, a_1, .., tanh(u_i), .., a_N) + reg mean u_i^2,
+        u_i = mu_i(o_i) pre-tanh, the others' actions from the replay sample. dQ_i/da_i is
+        back-propagated through critic i (whose weights stay) into actor i; the gradient is left
+        in ``actors.grads``. Returns (loss, the new actions (N, S, A))."""
+        cfg, N, O, A = self.config, self.N, self.O, self.A
+        S = obs.shape[0]
+        u, cache_a = self.actors.forward(obs.transpose(1, 0, 2))           # (N, S, A)
+        a_new = np.tanh(u)
+        acts = np.array(np.broadcast_to(act, (N, S, N, A)))                # critic i's actions
+        own = (np.arange(N), slice(None), np.arange(N))                    # its own slot a_i
+        acts[own] = a_new
+        qa, cache_q = self.critics.forward(self._critic_input(obs, acts))
+        loss = float(-qa.mean(axis=(1, 2)).sum() + cfg.action_reg * (u * u).mean(axis=(1, 2)).sum())
+        dx = self.critics.backward(cache_q, np.full_like(qa, -1.0 / S), param_grads=False)
+        da = dx[..., N * O:].reshape(N, S, N, A)[own]                       # dLoss/da_i (N, S, A)
+        du = da * (1.0 - a_new * a_new) + (2.0 * cfg.action_reg / (S * A)) * u
+        self.actors.backward(cache_a, du, input_grad=False)
+        return loss, a_new
 
     def _step(self, name: str, loss: float) -> None:
         """Clip each network's gradient, check the loss, take one Adam step."""

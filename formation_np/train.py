@@ -92,7 +92,7 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
         if out is None or not (out / "final.npz").exists():
             raise ValueError(f"--resume needs {out}/final.npz from an earlier run")
         arrays, saved_cfg, meta = checkpoint.load(out / "final.npz")
-        if saved_cfg != cfg:
+        if saved_cfg.replace(total_transitions=cfg.total_transitions) != cfg:   # a new budget is fine
             raise ValueError("the checkpoint was trained with another configuration; resume with "
                              "the same --preset (differences: " + ", ".join(
                                  k for k in cfg.__dataclass_fields__ if getattr(cfg, k) != getattr(saved_cfg, k)) + ")")

@@ -1,0 +1,92 @@
+"""Training and evaluation end to end, at smoke size (seconds)."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from formation_np import checkpoint
+from formation_np.config import preset
+from formation_np.train import train
+
+SMOKE = preset("smoke")
+
+
+def run(*args, **kw):
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=300, **kw)
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    p = run("formation_np.train", "--preset", "smoke", "--out", str(out), "--seed", "1")
+    assert p.returncode == 0, p.stderr
+    return out, p.stdout
+
+
+def test_cli_smoke_run_writes_everything(smoke_run):
+    out, stdout = smoke_run
+    for f in ("final.npz", "best.npz", "episodes.csv", "evals.csv"):
+        assert (out / f).exists(), f
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["episodes"] > 0 and summary["best"] is not None
+    rows = (out / "episodes.csv").read_text().splitlines()
+    assert rows[0] == "episode,transitions,reward,collided" and len(rows) > 1
+    arrays, cfg, meta = checkpoint.load(out / "final.npz")
+    assert cfg == SMOKE and meta["transitions"] >= SMOKE.total_transitions
+
+
+def test_same_seed_same_weights():
+    cfg = SMOKE.replace(total_transitions=800, warmup=300)
+    a = train(cfg, seed=4, progress=lambda s: None).agent
+    b = train(cfg, seed=4, progress=lambda s: None).agent
+    c = train(cfg, seed=5, progress=lambda s: None).agent
+    np.testing.assert_array_equal(a.actors.params, b.actors.params)
+    np.testing.assert_array_equal(a.critics.params, b.critics.params)
+    assert not np.array_equal(a.actors.params, c.actors.params)
+
+
+def test_resume_continues(tmp_path):
+    cfg = SMOKE.replace(total_transitions=800, warmup=300)
+    train(cfg, seed=2, out_dir=tmp_path, progress=lambda s: None)
+    _, _, meta = checkpoint.load(tmp_path / "final.npz")
+    assert meta["transitions"] == 800
+    with pytest.raises(ValueError, match="another configuration"):
+        train(cfg.replace(gamma=0.5), seed=2, out_dir=tmp_path, resume=True)
+    p = run("formation_np.train", "--preset", "smoke", "--out", str(tmp_path), "--resume",
+            "--transitions", "1600")
+    assert p.returncode == 2 and "another configuration" in p.stderr   # warmup differs from the preset's
+    logs = []
+    train(cfg.replace(total_transitions=1600), seed=2, out_dir=tmp_path, resume=True, progress=logs.append)
+    assert any("resumed at 800" in line for line in logs)
+    _, _, meta = checkpoint.load(tmp_path / "final.npz")
+    assert meta["transitions"] == 1600
+    rows = (tmp_path / "episodes.csv").read_text().splitlines()
+    assert rows.count("episode,transitions,reward,collided") == 1 and int(rows[-1].split(",")[1]) > 800
+
+def test_evaluate_cli_json(smoke_run):
+    out, _ = smoke_run
+    p = run("formation_np.evaluate", "--checkpoint", str(out / "best.npz"), "--robot", "point",
+            "--scenario", "random", "--episodes", "3", "--json")
+    assert p.returncode == 0, p.stderr
+    m = json.loads(p.stdout)
+    for key in ("episodes", "success_rate", "collision_rate", "final_error_mean", "final_error_max",
+                "settling_time_mean", "min_pair_distance", "path_length_mean", "control_effort_mean"):
+        assert key in m
+    assert m["episodes"] == 3 and 0.0 <= m["success_rate"] <= 1.0
+
+
+def test_evaluate_cli_bad_inputs(tmp_path, smoke_run):
+    out, _ = smoke_run
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"junk")
+    p = run("formation_np.evaluate", "--checkpoint", str(bad))
+    assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.count("\n") == 1
+    sc = tmp_path / "s.json"
+    sc.write_text('{"offsets": [[0, 0]]}')
+    p = run("formation_np.evaluate", "--checkpoint", str(out / "best.npz"), "--robot", "point",
+            "--scenario", str(sc))
+    assert p.returncode == 2 and "missing key 'initial_positions'" in p.stderr and "Traceback" not in p.stderr
+    p = run("formation_np.evaluate", "--checkpoint", str(out / "best.npz"), "--robot", "unicycle")
+    assert p.returncode == 2 and "observes" in p.stderr
