@@ -45,6 +45,7 @@ def save(path, arrays: dict, config: TrainConfig, meta: dict | None = None) -> P
     try:
         with open(tmp, "wb") as f:
             np.savez_compressed(f, **payload)
+        os.chmod(tmp, 0o644)      # mkstemp makes it private; a checkpoint is an ordinary file
         os.replace(tmp, path)     # atomic on POSIX: a reader sees the old file or the new one
     finally:
         if os.path.exists(tmp):
@@ -74,3 +75,10 @@ def load(path):
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"checkpoint {path} has an unreadable configuration ({e})") from None
     return data, config, meta
+
+
+def export_policy(src, dst) -> Path:
+    """Write only the actors of checkpoint ``src`` to ``dst`` (a small file to ship)."""
+    arrays, config, meta = load(src)
+    keep = {"actors.params": arrays["actors.params"].astype(np.float32)}
+    return save(dst, keep, config, {k: meta[k] for k in ("n_agents", "obs_dim", "eval", "seed") if k in meta})

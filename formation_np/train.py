@@ -212,6 +212,26 @@ def parse_scenario(text: str) -> tuple[Scenario, float | None]:
     return load_scenario(text), None
 
 
+def parse_override(item: str):
+    """'field=value' -> (field, value); the value is read as JSON where it can be (numbers, true,
+    lists), else kept as a string."""
+    if "=" not in item:
+        raise ValueError(f"--set takes FIELD=VALUE, got {item!r}")
+    key, text = item.split("=", 1)
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text
+    if isinstance(value, list):
+        value = tuple(value)
+    fields = TrainConfig.__dataclass_fields__ if not key.startswith("env.") else \
+        TrainConfig().env.__dataclass_fields__
+    name = key[4:] if key.startswith("env.") else key
+    if name not in fields or name == "env":
+        raise ValueError(f"--set: unknown field {key!r}; see formation_np/config.py")
+    return key, value
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m formation_np.train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -221,6 +241,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="paper", help="paper | random | path to a scenario JSON")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/final.npz")
     ap.add_argument("--transitions", type=int, default=None, help="override the training budget")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a TrainConfig field, e.g. --set gamma=0.5 --set env.a_max=2 (repeatable)")
     ap.add_argument("--no-estimation", action="store_true",
                     help="use the other agents' true target policies (plain MADDPG)")
     args = ap.parse_args(argv)
@@ -234,7 +256,16 @@ def main(argv=None) -> int:
             changes["total_transitions"] = args.transitions
         if args.no_estimation:
             changes["policy_estimation"] = False
-        cfg = cfg.replace(**changes)
+        for item in args.set:
+            key, value = parse_override(item)
+            if key.startswith("env."):
+                changes.setdefault("env", {})[key[4:]] = value
+            else:
+                changes[key] = value
+        try:
+            cfg = cfg.replace(**changes)
+        except TypeError as e:
+            raise ValueError(f"--set: {e}") from None
         print(f"training preset {args.preset!r} (seed {args.seed}) into {args.out}: "
               f"{cfg.total_transitions} transitions, robot {cfg.env.robot}", flush=True)
         res = train(cfg, scenario, args.seed, args.out, args.resume,

@@ -1,0 +1,121 @@
+"""Reproduce the paper's figures: ``python -m formation_np.reproduce --fig {1..10,all}``.
+
+``[--out DIR] [--train] [--seed S] [--window W]``. By default everything comes from the weights
+and training log shipped in the package (seconds, headless). ``--train`` first retrains the
+unicycle policy from scratch (minutes) into ``runs/reproduce`` and draws from that instead.
+
+| fig | what | data |
+|---|---|---|
+| 1 | desired formation around its reference | Table II, Eq. (15) |
+| 2 | learning curve, moving average of episode reward | training log |
+| 3-6 | x(t), y(t), v_x(t), v_y(t) of the robots from the paper's start | 40 s rollout, unicycle |
+| 7 | x-y trajectories with the limits (17), (18), heading arrows | same rollout |
+| 8-10 | snapshots at the start, mid-crossing, final formation | same rollout |
+| gif | an animation of the crossing (written with ``all``) | same rollout |
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+FIGURES = [str(k) for k in range(1, 11)] + ["gif", "all"]
+
+
+def shipped_log(robot: str = "unicycle") -> Path:
+    return Path(__file__).parent / "weights" / f"{robot}_episodes.csv"
+
+
+def read_rewards(path) -> np.ndarray:
+    """Episode rewards (one per row) of an ``episodes.csv`` training log."""
+    with open(path, newline="") as f:
+        return np.array([float(row["reward"]) for row in csv.DictReader(f)])
+
+
+def closest_approach_step(ro) -> int:
+    """The 'avoiding each other' moment of Fig. 9: the smallest pair distance while the robots
+    are under way, among pairs that did not *start* inside the safe distance (robots 2 and 4 of
+    the paper start 0.49 m apart, which would otherwise win at t = 0)."""
+    from formation_np.env import pair_distances
+    d = pair_distances(ro.p[:, 0])                                     # (T+1, N, N)
+    d = np.where(d[0] < 0.6, np.inf, d).min(axis=(1, 2))
+    moving = np.linalg.norm(ro.vel[:, 0], axis=-1).max(1) > 0.1
+    d = np.where(moving, d, np.inf)
+    return int(np.argmin(d)) if np.isfinite(d).any() else len(d) // 2
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m formation_np.reproduce", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--fig", required=True, help="figure number 1..10, 'gif' or 'all'")
+    ap.add_argument("--out", default="figures", help="output folder (default figures/)")
+    ap.add_argument("--train", action="store_true", help="retrain from scratch first (minutes)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of --train")
+    ap.add_argument("--window", type=int, default=200, help="moving-average window of Fig. 2 (episodes)")
+    args = ap.parse_args(argv)
+    if args.fig not in FIGURES:
+        print(f"error: unknown figure {args.fig!r}; valid: {', '.join(FIGURES)}", file=sys.stderr)
+        return 2
+    import matplotlib.pyplot as plt
+
+    from formation_np import plots
+    from formation_np.evaluate import EVAL_SECONDS, load_policy, rollout, shipped_checkpoint
+    from formation_np.scenario import paper_scenario
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt, log = shipped_checkpoint("unicycle"), shipped_log("unicycle")
+    if args.train:
+        from formation_np.config import preset
+        from formation_np.train import train
+        run_dir = Path("runs") / "reproduce"
+        train(preset("unicycle"), seed=args.seed, out_dir=run_dir, progress=lambda s: print(s, flush=True))
+        ckpt, log = run_dir / "best.npz", run_dir / "episodes.csv"
+    try:
+        policy, cfg, meta = load_policy(ckpt)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    scenario = paper_scenario()
+    wanted = FIGURES[:-1] if args.fig == "all" else [args.fig]
+    ro = None
+    if any(f not in ("1", "2") for f in wanted):
+        ro = rollout(policy, scenario, cfg.env, int(round(EVAL_SECONDS / cfg.env.dt)))
+    sd = scenario.safe_distance
+
+    def save(fig, name):
+        path = out / name
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        print(path)
+
+    for f in wanted:
+        if f == "1":
+            save(plots.formation_diagram(scenario.offsets, scenario.reference, scenario.initial_positions, sd),
+                 "fig1_formation.png")
+        elif f == "2":
+            save(plots.learning_curve({"MADDPG + policy estimation": [read_rewards(log)]}, args.window),
+                 "fig2_learning_curve.png")
+        elif f in ("3", "4", "5", "6"):
+            q = {"3": "x", "4": "y", "5": "vx", "6": "vy"}[f]
+            save(plots.time_series(ro, q), f"fig{f}_{q}.png")
+        elif f == "7":
+            save(plots.trajectories(ro, title="Trajectories with the unicycle limits (17), (18)"),
+                 "fig7_trajectories.png")
+        elif f in ("8", "9", "10"):
+            step = {"8": 0, "9": closest_approach_step(ro), "10": ro.p.shape[0] - 1}[f]
+            label = {"8": "start", "9": "avoiding each other", "10": "final formation"}[f]
+            save(plots.snapshot(ro, step, sd, title=f"{label}, t = {step * ro.dt:.1f} s"),
+                 f"fig{f}_snapshot.png")
+        elif f == "gif":
+            path = out / "crossing.gif"
+            plots.save_animation(ro, path, sd)
+            print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
