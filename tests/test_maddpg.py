@@ -8,7 +8,7 @@ from formation_np import checkpoint
 from formation_np.config import preset
 from formation_np.maddpg import MADDPG, NonFiniteLossError
 from formation_np.replay import Batch
-from gradcheck import min_abs_preactivation, numerical_grad, rel_error
+from formation_np.gradcheck import min_abs_preactivation, numerical_grad, rel_error
 
 N, O, A = 3, 4, 2
 

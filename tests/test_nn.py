@@ -5,7 +5,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from formation_np.nn import ACTIVATIONS, MLP, mse
-from gradcheck import min_abs_preactivation, numerical_grad, rel_error
+from formation_np.gradcheck import min_abs_preactivation, numerical_grad, rel_error
 
 TOL = 1e-6
 

@@ -1,0 +1,72 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # 00 · The problem, and a map of the figures
+#
+# Liu & Hui (Sec. I) ask four mobile robots to take up a square formation around a common
+# reference point *without being told how*: each robot learns its own controller by deep
+# reinforcement learning, MADDPG, while it also learns a model of what the others will do.
+#
+# The experiment (Sec. IV): four Pioneer 3-DX robots start at
+# (-1.83, -1.82), (1.78, 1.80), (-2.01, 2.135), (2.135, 2.135) m and must reach the corners
+# (±1.5, ±1.5) m of a square centred at the origin (Table II). Robots 1, 3 and 4 must cross the
+# arena *diagonally, through the centre*: the task is a crossing manoeuvre, and collision
+# avoidance is what makes it hard.
+#
+# | paper | this book |
+# |---|---|
+# | Fig. 1 (photo of four robots in formation) | the desired formation, drawn from Eq. (15) — below |
+# | Fig. 2 learning curve | chapter 09, `python -m formation_np.reproduce --fig 2` |
+# | Figs. 3-6 x, y, v_x, v_y over time | chapter 09, `--fig 3` ... `--fig 6` |
+# | Fig. 7 trajectories with the kinematic limits | chapter 09, `--fig 7` |
+# | Figs. 8-10 photos of the real robots | simulated snapshots, `--fig 8` ... `--fig 10` |
+
+# %%
+import numpy as np
+
+from formation_np import book, plots
+from formation_np.scenario import paper_scenario
+
+sc = paper_scenario()
+print("starts (m):\n", sc.initial_positions)
+print("offsets from the centre, Table II (m):\n", sc.offsets)
+fig = plots.formation_diagram(sc.offsets, sc.reference, sc.initial_positions, sc.safe_distance)
+print(book.save(fig, "00_formation.png"))
+
+# %% [markdown]
+# Circles mark each start; the dashed circles have radius $d_i/2 = 0.3$ m, so two robots
+# whose circles overlap are closer than the safe distance $d_i = 0.6$ m of Eq. (16).
+#
+# How far does each robot have to go? And which pairs start inside the safe distance?
+
+# %%
+dist = np.linalg.norm(sc.offsets - sc.initial_positions, axis=1)
+for i, d in enumerate(dist):
+    print(f"robot{i + 1}: {d:.2f} m to its corner")
+pair = np.linalg.norm(sc.initial_positions[:, None] - sc.initial_positions[None], axis=-1)
+i, j = np.unravel_index(np.argmin(pair + np.eye(4) * 9), pair.shape)
+print(f"closest pair at the start: robot{i + 1} and robot{j + 1}, {pair[i, j]:.2f} m apart")
+assert pair[i, j] < sc.safe_distance    # robots 2 and 4 start *inside* the safe distance
+
+# %% [markdown]
+# > **What the paper does not say.** Robots 2 and 4 start 0.49 m apart, inside the safe distance
+# > of 0.6 m, so the reward (16) read literally ends every episode at its first step. Chapter 08
+# > shows the rule this project uses instead (PAPER.md §6.4); every such choice is a named field
+# > of `formation_np.config` with its reason in the docstring.
+#
+# ## Reading order
+# 01 formations and the double integrator → 02 neural networks by hand → 03 Adam, replay,
+# target networks → 04 policy gradients and DDPG → 05 MADDPG with policy estimation → 06 the
+# unicycle → 07 consensus → 08 the environment and its open choices → 09 training and results.
+#
+# ## Exercises
+# 1. Which robot has the longest way to go? Which two paths must cross?
+# 2. Rotate the formation by 45° (`sc.with_reference([0, 0, np.pi / 4])`) and redraw it.
+# 3. Design a 5-robot pentagon as a scenario JSON file (see `formation_np/scenario.py`) and draw it.

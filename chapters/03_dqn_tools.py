@@ -1,0 +1,107 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # 03 · From Q-learning to DQN: Adam, the replay buffer, target networks (Eq. 6)
+#
+# DQN fits $Q(s, a \mid \theta)$ by regression on a moving target,
+#
+# $$L(\theta) = \mathbb{E}\big[(Q(s,a\mid\theta) - y)^2\big], \qquad
+# y = r + \gamma \max_{a'} \bar Q(s', a'), \tag{6}$$
+#
+# and three tools make that regression stable. Each is one small module here.
+#
+# ## 1. Adam
+# Kingma & Ba's Algorithm 1: running means of the gradient and of its square, bias-corrected.
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from formation_np import book
+from formation_np.nn import MLP, mse
+from formation_np.optim import Adam, soft_update
+from formation_np.replay import ReplayBuffer
+
+book.show(Adam.step)
+
+# %% [markdown]
+# The first step with a constant gradient $g$ moves every parameter by $-\alpha\,\mathrm{sign}(g)$,
+# whatever $|g|$: Adam is scale-free, which is why one learning rate serves networks whose
+# gradients differ by orders of magnitude.
+
+# %%
+theta = np.zeros(3)
+Adam(theta, lr=0.01).step(np.array([1e-3, -5.0, 200.0]))
+print(theta)
+
+# %% [markdown]
+# Adam against plain gradient descent on the same regression:
+
+# %%
+def fit(use_adam, steps):
+    net = MLP((1, 32, 32, 1), rng=np.random.default_rng(0), final_init=0.1)
+    opt = Adam(net.params, 1e-2)
+    xs = np.linspace(-3, 3, 128)[:, None]
+    out = []
+    for _ in range(steps):
+        pred, cache = net.forward(xs)
+        loss, d = mse(pred, np.sin(2 * xs))
+        net.backward(cache, d)
+        if use_adam:
+            opt.step(net.grads)
+        else:
+            net.params -= 0.05 * net.grads
+        out.append(loss)
+    return out
+
+steps = book.budget(2000, 200)
+fig, ax = plt.subplots(figsize=(5, 3.2))
+ax.semilogy(fit(False, steps), label="gradient descent, lr 0.05")
+ax.semilogy(fit(True, steps), label="Adam, lr 0.01")
+ax.set_xlabel("step"); ax.set_ylabel("MSE"); ax.legend(); fig.tight_layout()
+print(book.save(fig, "03_adam.png"))
+
+# %% [markdown]
+# ## 2. The replay buffer
+# Consecutive transitions are strongly correlated; a regression on them chases the latest
+# episode. A ring buffer keeps the last $C$ transitions, and minibatches are drawn uniformly.
+# Here every transition is *joint*: the observations, actions and rewards of all N agents.
+
+# %%
+book.show(ReplayBuffer.add)
+buf = ReplayBuffer(capacity=5, n_agents=2, obs_dim=1, act_dim=1, dtype=np.float64)
+for k in range(7):
+    buf.add(np.full((1, 2, 1), k), np.zeros((1, 2, 1)), np.full((1, 2), k), np.zeros((1, 2, 1)), np.zeros((1, 2)))
+print("stored rewards after 7 adds to a buffer of 5:", buf.rew[:, 0], "(oldest overwritten)")
+
+# %% [markdown]
+# ## 3. Target networks
+# The target $y$ uses a slowly moving copy $\bar\theta \leftarrow \tau\theta + (1-\tau)\bar\theta$.
+# With $\tau = 0.01$ it follows the live network with a lag of about $1/\tau = 100$ updates:
+
+# %%
+live, target, trace = np.array([1.0]), np.array([0.0]), []
+for _ in range(500):
+    soft_update(target, live, tau=0.01)
+    trace.append(target[0])
+k = int(np.searchsorted(trace, 1 - np.exp(-1)))
+print(f"the target reaches 63% of a step change after {k + 1} updates (1/tau = 100)")
+assert 95 <= k + 1 <= 105
+
+# %% [markdown]
+# > **What the paper does not say.** Replay size, $\tau$ and the number of updates per step.
+# > This project uses the MADDPG defaults $10^6$ and $\tau = 0.01$, and 2 updates after each
+# > step of 32 parallel environments (`TrainConfig.buffer_size`, `tau`, `n_envs`,
+# > `updates_per_step`).
+#
+# ## Exercises
+# 1. Implement Adam's "efficient" form (Kingma & Ba, end of Sec. 2) and check it matches.
+# 2. What happens to the replay buffer's sampling when `size < capacity`? Find the line that handles it.
+# 3. Set $\tau = 1$ (a hard copy every update): what does that do to the stability of Eq. (6)?

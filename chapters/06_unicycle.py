@@ -1,0 +1,87 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # 06 · The unicycle and its feedback linearisation, kinematic limits (Eqs. 14, 17, 18)
+#
+# A Pioneer 3-DX is a differential-drive robot: it drives forward at speed $v$ and turns at
+# rate $w$, it cannot slide sideways:
+#
+# $$\dot r_x = v\cos\theta,\quad \dot r_y = v\sin\theta,\quad \dot\theta = w. \tag{14}$$
+#
+# The trick of the paper (Sec. IV): control not the axle centre but a point at distance
+# $d = 0.15$ m ahead, $x = r + d(\cos\theta, \sin\theta)$. Its velocity is
+# $\dot x = J(\theta)[v, w]^\top$ with $J = \begin{bmatrix}\cos\theta & -d\sin\theta\\ \sin\theta & d\cos\theta\end{bmatrix}$,
+# invertible for $d > 0$ ($\det J = d$), so commanding
+#
+# $$\begin{bmatrix} v\\ w\end{bmatrix} = \begin{bmatrix}\cos\theta & \sin\theta\\ -\tfrac1d\sin\theta & \tfrac1d\cos\theta\end{bmatrix}\begin{bmatrix} a_x\\ a_y\end{bmatrix}$$
+#
+# makes the off-axle point move with exactly the planar velocity we ask for: a unicycle becomes
+# a point we can push in any direction.
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from formation_np import book
+from formation_np.kinematics import (linearising_map, off_axle_jacobian, off_axle_point,
+                                     unicycle_step)
+
+book.show(linearising_map)
+th = 0.8
+print("M J =\n", linearising_map(np.array(th), 0.15) @ off_axle_jacobian(np.array(th), 0.15))
+print("det M =", np.linalg.det(linearising_map(np.array(th), 0.15)), "= 1/d =", 1 / 0.15)
+
+# %% [markdown]
+# > **What the paper does not say.** How the linearisation meets Eq. (1). The policy outputs an
+# > *acceleration* $a_i$, but the map above takes a *velocity*. This project's reading
+# > (PAPER.md §6.2): $a_i$ integrates into the velocity state $q_i$ of Eq. (1), and the robot is
+# > commanded $(v, w) = M(\theta) q_i$. The kinematic limits then clip the commands:
+# > $|v| \le v_{max}$ (17) and $|\theta_{t+1} - \theta_t| \le \Delta t\, w_{max}$ (18).
+#
+# ## What the turn-rate limit does
+# A sideways command at heading 0 asks for $w = q_y / d$: 1 m/s sideways needs 6.7 rad/s. With
+# $|w| \le 1$ rad/s the off-axle point can only move sideways at $d\,|w| = 0.15$ m/s, so the
+# robot must *turn first*. Follow a constant velocity command (1 m/s straight up, robot facing
+# right) with and without the limits:
+
+# %%
+book.show(unicycle_step)
+
+def follow(limits, seconds=4.0, dt=0.2):
+    r, theta = np.zeros(2), np.array(0.0)
+    q = np.array([0.0, 1.0])
+    path = [off_axle_point(r, theta, 0.15)]
+    for _ in range(int(seconds / dt)):
+        vmax, wmax = (1.0, 1.0) if limits else (np.inf, np.inf)
+        r, theta, _ = unicycle_step(r, theta, q, dt, 0.15, vmax, wmax, substeps=4)
+        path.append(off_axle_point(r, theta, 0.15))
+    return np.array(path)
+
+fig, ax = plt.subplots(figsize=(5, 4))
+for lim in (False, True):
+    p = follow(lim)
+    ax.plot(p[:, 0], p[:, 1], "o-", ms=3, label="with (17), (18)" if lim else "no limits")
+ax.plot([0.15, 0.15], [0, 4], "k:", label="commanded")
+ax.set_aspect("equal"); ax.set_xlabel("x (m)"); ax.set_ylabel("y (m)"); ax.legend()
+fig.tight_layout()
+print(book.save(fig, "06_turn_limit.png"))
+p_free, p_lim = follow(False), follow(True)
+assert np.allclose(p_free[:, 0], 0.15, atol=0.05) and p_lim[-1, 1] < p_free[-1, 1] - 0.5
+
+# %% [markdown]
+# Without limits the point follows the command at once (the axle swings behind it); with them
+# it lags and curves. This is why a policy trained on the point model fails on the limited
+# unicycle, and why the shipped unicycle policy is trained on the limited model and observes
+# its heading (chapter 08).
+#
+# ## Exercises
+# 1. Show $\det M = 1/d$ by hand. What happens to the linearisation as $d \to 0$?
+# 2. With `substeps=1` and no limits, how does the tracking error scale with $\Delta t$? (The test suite checks $O(\Delta t^2)$.)
+# 3. How long does the limited robot need to turn around ($\pi$ rad)? Compare with the 12 s episode.

@@ -1,0 +1,94 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # 07 · Consensus on the formation reference (Eq. 15)
+#
+# Where is the formation? The paper describes it by a reference $s^r = [x^r_c, y^r_c, \theta^r_c]$,
+# the centre and orientation of the square, and robot $i$'s desired position is
+#
+# $$\begin{bmatrix}x_i^d\\ y_i^d\end{bmatrix} = \begin{bmatrix}x_{ci}\\ y_{ci}\end{bmatrix} +
+# \begin{bmatrix}\cos\theta_{ci} & -\sin\theta_{ci}\\ \sin\theta_{ci} & \cos\theta_{ci}\end{bmatrix}
+# \begin{bmatrix}\tilde x_i^f\\ \tilde y_i^f\end{bmatrix} \tag{15}$$
+#
+# where $s^r_i = [x_{ci}, y_{ci}, \theta_{ci}]$ is robot $i$'s *own estimate* of the reference,
+# kept in agreement with its neighbours' by consensus on a communication graph $G$.
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from formation_np import book
+from formation_np.consensus import Consensus, desired_positions
+
+book.show(desired_positions)
+
+# %% [markdown]
+# ## Pinned consensus
+# A leader (robot 1 here) sees the reference; everyone mixes its estimate with its neighbours':
+# $s_i \leftarrow s_i + \varepsilon\big[\sum_j a_{ij}(s_j - s_i) + g_i(s^r - s_i)\big]$. The error
+# $e = s - s^r$ obeys $e \leftarrow (I - \varepsilon(L + G))e$: it converges iff every connected
+# part of the graph holds a leader and $\varepsilon < 2/\lambda_{max}(L+G)$, shrinking by
+# $\rho = \max_k |1 - \varepsilon\lambda_k|$ a step.
+
+# %%
+book.show(Consensus.step)
+rng = np.random.default_rng(0)
+ref = np.array([0.0, 0.0, 0.0])
+fig, ax = plt.subplots(figsize=(6, 3.5))
+for graph in ("path", "ring", "complete"):
+    cons = Consensus.build(4, graph, leaders=[0], eps=0.2)
+    est = ref + rng.uniform(-1, 1, (1, 4, 3))
+    e0, errs = np.linalg.norm(est - ref), []
+    for _ in range(60):
+        est = cons.step(est, ref)
+        errs.append(np.linalg.norm(est - ref))
+    k = np.arange(1, 61)
+    line, = ax.semilogy(k, errs, label=f"{graph}: rate {cons.rate:.3f}")
+    ax.semilogy(k, e0 * cons.rate ** k, ls=":", color=line.get_color())
+ax.set_xlabel("consensus step"); ax.set_ylabel("||s - s^r||"); ax.legend()
+ax.set_title("measured (solid) and the spectral bound (dotted)")
+fig.tight_layout()
+print(book.save(fig, "07_consensus.png"))
+
+# %% [markdown]
+# A graph with a part no leader reaches cannot agree with the reference, and a step too large
+# diverges; both are refused with a message:
+
+# %%
+for kwargs in ({"graph": [[0, 1], [2, 3]], "leaders": [0]}, {"graph": "complete", "leaders": [0], "eps": 0.9}):
+    try:
+        Consensus.build(4, **kwargs)
+    except ValueError as e:
+        print("ValueError:", e)
+
+# %% [markdown]
+# ## Headings across ±π
+# Averaging 179° and −179° naively gives 0°. Consensus here mixes *wrapped differences*, so the
+# estimates meet at 180°:
+
+# %%
+cons = Consensus.build(2, "path", leaders=(), eps=0.25)
+est = np.zeros((1, 2, 3)); est[0, :, 2] = np.deg2rad([179.0, -179.0])
+for _ in range(50):
+    est = cons.step(est)
+print("agreed heading (deg):", np.rad2deg(est[0, :, 2]))
+
+# %% [markdown]
+# > **What the paper does not say.** Which reference, which graph. Figures 3-4 end at
+# > $x, y = \pm1.5$: a centre at the origin with $\theta_c = 0$, not the centroid of the starts.
+# > This project pins robot 1 to that reference (`EnvConfig.leaders`) on a ring graph
+# > (`Scenario.graph`), with every estimate starting at the reference (`initial_estimate`);
+# > average consensus (`leaders=()`) and a moving reference (`Scenario.reference_velocity`,
+# > fed forward to every robot) are the variations, both tested.
+#
+# ## Exercises
+# 1. Compute the spectrum of $L + G$ for the 4-ring with one leader by hand. Which mode is slowest?
+# 2. Let the reference move at 0.2 m/s with `feedforward=False`: how far do the followers lag?
+# 3. Make the graph switch between two disconnected halves every step. Does consensus still converge?

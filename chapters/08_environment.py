@@ -1,0 +1,101 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # 08 · The environment, the reward, and every choice the paper leaves open (Eq. 16, Table II)
+#
+# The reward of robot $i$, with $L$ the distance to its nearest neighbour and $d_i = 0.6$ m:
+#
+# $$r_i = \begin{cases} -\big(|x_i - x_i^d| + |y_i - y_i^d|\big) & L > d_i\\ -10 \text{ and the episode ends} & L < d_i\end{cases} \tag{16}$$
+#
+# `formation_np.env.FormationEnv` steps B environments at once (arrays $(B, N, \dots)$):
+# actions → accelerations → velocity state → point or unicycle → consensus → Eq. (15) → Eq. (16).
+
+# %%
+import numpy as np
+
+from formation_np import book, plots
+from formation_np.config import EnvConfig, field_docs
+from formation_np.env import FormationEnv
+
+book.show(FormationEnv.step)
+
+# %% [markdown]
+# ## The collision rule
+# Robots 2 and 4 start 0.49 m apart. With (16) read literally, every episode from the paper's
+# start ends at step 1 — nothing can be learned from it:
+
+# %%
+rng = np.random.default_rng(0)
+for rule in ("literal", "deepening"):
+    env = FormationEnv(config=EnvConfig(robot="point", collision_rule=rule, random_headings=False))
+    env.reset(rng, random_prob=0.0)
+    _, r, term, ended, _ = env.step(np.zeros((1, 4, 2)))
+    print(f"{rule:>9}: episode ended at step 1? {bool(ended[0])}; rewards {np.round(r[0], 2)}")
+
+# %% [markdown]
+# The default rule, "deepening", counts a collision only when $L < d_i$ *and* $L$ shrank since
+# the last step: robots may separate from a close start, but every approach into the safe zone
+# is still punished. A head-on pair triggers it:
+
+# %%
+from formation_np.scenario import Scenario
+sc = Scenario(initial_positions=[[-1.0, 0.0], [1.0, 0.0]], offsets=[[1.0, 0.0], [-1.0, 0.0]])
+env = FormationEnv(sc, EnvConfig(robot="point", random_headings=False))
+env.reset(rng, random_prob=0.0)
+for k in range(20):
+    _, r, term, ended, info = env.step(np.array([[[1.0, 0.0], [-1.0, 0.0]]]))
+    if ended[0]:
+        print(f"collision at step {k + 1}: distance {info['nearest'][0, 0]:.2f} m, rewards {r[0]}")
+        break
+
+# %% [markdown]
+# ## What a robot observes
+# Every vector is expressed in the frame of the robot's reference estimate, so a policy works
+# for a shifted or rotated formation (the test suite checks the observations are identical
+# under a rigid motion of the whole task). The table is in the module docstring:
+
+# %%
+import formation_np.env as env_module
+print(env_module.__doc__[env_module.__doc__.index("Observation of robot i"):])
+
+# %% [markdown]
+# ## Every open choice, as a named setting
+# PAPER.md §6 lists what the paper leaves open. Each is a field of `EnvConfig` or `TrainConfig`
+# with its reason in the docstring:
+
+# %%
+for name, doc in field_docs(EnvConfig).items():
+    print(f"EnvConfig.{name} = {getattr(EnvConfig(), name)!r}\n    {doc[:160]}{'...' if len(doc) > 160 else ''}")
+
+# %% [markdown]
+# | PAPER.md §6 | setting |
+# |---|---|
+# | 1 time step | `EnvConfig.dt = 0.2` s, `episode_steps = 60` |
+# | 2 linearisation input | `EnvConfig.robot`: policy → $a_i$ → $q_i$ → $(v,w) = M(\theta)q_i$ → limits; `a_max`, `w_max` |
+# | 3 $\gamma = 0.001$ | `TrainConfig.gamma` (Table I kept; chapter 09 compares) |
+# | 4 the 0.49 m start | `EnvConfig.collision_rule = "deepening"` |
+# | 5 observations | `EnvConfig.observation = "neighbours"` (or `"paper"`) |
+# | 6 the reference | `Scenario.reference` at the origin, `EnvConfig.leaders = (0,)`, `initial_estimate` |
+# | 7 the approximators' density | diagonal Gaussian, `TrainConfig.entropy_weight` |
+# | 8 noise, sizes, τ, replay, updates | `TrainConfig.noise_*`, `hidden`, `tau`, `buffer_size`, `updates_per_step` |
+#
+# A random start (training draws one in 75% of resets, `random_start_prob`):
+
+# %%
+env = FormationEnv(config=EnvConfig(robot="point"), n_envs=1)
+env.reset(np.random.default_rng(3), random_prob=1.0)
+fig = plots.formation_diagram(env.scenario.offsets, starts=env.p[0])
+print(book.save(fig, "08_random_start.png"))
+
+# %% [markdown]
+# ## Exercises
+# 1. Write the reward of robot 1 at the paper's start by hand and check it against `env.step`.
+# 2. Change `collision_rule` to `"radius"` (0.4 m): is the task easier or harder to learn? Why?
+# 3. Write a scenario file for a line of 3 robots that must swap ends, and step it with random actions.
