@@ -40,9 +40,12 @@ for rule in ("literal", "deepening"):
     print(f"{rule:>9}: episode ended at step 1? {bool(ended[0])}; rewards {np.round(r[0], 2)}")
 
 # %% [markdown]
-# The default rule, "deepening", counts a collision only when $L < d_i$ *and* $L$ shrank since
-# the last step: robots may separate from a close start, but every approach into the safe zone
-# is still punished. A head-on pair triggers it:
+# > **What the paper does not say.** How (16) treats a start inside the safe distance. The
+# > default rule, "deepening", counts a collision only when $L < d_i$ *and* $L$ shrank since
+# > the last step: robots may separate from a close start, but every approach into the safe zone
+# > is still punished. Only the colliding robots get −10; the episode ends for all.
+#
+# A head-on pair triggers it:
 
 # %%
 from formation_np.scenario import Scenario
