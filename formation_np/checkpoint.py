@@ -78,7 +78,9 @@ def load(path):
 
 
 def export_policy(src, dst) -> Path:
-    """Write only the actors of checkpoint ``src`` to ``dst`` (a small file to ship)."""
+    """Write only the deployed actors of checkpoint ``src`` to ``dst`` (a small file to ship):
+    the target actors if ``config.deploy_target_actor``, else the live ones."""
     arrays, config, meta = load(src)
-    keep = {"actors.params": arrays["actors.params"].astype(np.float32)}
+    key = "actors.target" if config.deploy_target_actor else "actors.params"
+    keep = {"actors.params": arrays[key].astype(np.float32)}
     return save(dst, keep, config, {k: meta[k] for k in ("n_agents", "obs_dim", "eval", "seed") if k in meta})

@@ -173,8 +173,14 @@ class TrainConfig:
     eval_every: int = 10_000
     """Transitions between deterministic evaluations (paper start + fixed random starts); the
     best evaluation's weights are kept, since checkpoints swing between evaluations."""
-    eval_random_starts: int = 20
-    """Random starts in each periodic evaluation (besides the paper's)."""
+    eval_random_starts: int = 50
+    """Random starts in each periodic evaluation (besides the paper's); 20 proved too few to
+    tell good checkpoints apart (many scored 0.95-1.0 on 20 and 0.91-0.95 on 200)."""
+    deploy_target_actor: bool = True
+    """Evaluate and ship the *target* actors mu'_i, the Polyak average of the live actors over
+    about 1/tau updates, instead of the live ones. Measured on 200 random starts: 0.95 -> 0.97
+    and 0.46 -> 0.79 success for the final weights of two runs (weight averaging damps the
+    swings between checkpoints)."""
     dtype: str = "float32"
     """Floating-point type of the networks during training ("float32" or "float64")."""
 
@@ -217,7 +223,7 @@ PRESETS = {
     # tuned: lr 1e-3 everywhere (Table I's 1e-4 / 1e-5 learn too slowly for a minutes budget),
     # batch 256 over 32 parallel environments, 2 updates a vector step
     "point": TrainConfig(env=EnvConfig(robot="point", random_headings=False)),
-    "unicycle": TrainConfig(env=EnvConfig(robot="unicycle", a_max=3.0)),
+    "unicycle": TrainConfig(total_transitions=600_000, env=EnvConfig(robot="unicycle", a_max=3.0)),
     # seconds, for tests and the chapters' smoke mode
     "smoke": TrainConfig(total_transitions=2_000, warmup=500, n_envs=8, batch_size=32,
                          hidden=(16, 16), eval_every=1_000, eval_random_starts=2, buffer_size=10_000,

@@ -124,7 +124,7 @@ def load_policy(path):
         raise ValueError(f"checkpoint {path} does not say its n_agents and obs_dim")
     agent = MADDPG(meta["n_agents"], meta["obs_dim"], 2, cfg, np.random.default_rng(0))
     agent.load_arrays(arrays, policy_only=True)
-    return agent.act, cfg, meta
+    return agent.policy, cfg, meta
 
 
 def main(argv=None) -> int:

@@ -92,6 +92,18 @@ class MADDPG:
             a = np.clip(a + noise * rng.standard_normal(a.shape), -1.0, 1.0)
         return a.astype(np.float64)
 
+    def policy(self, obs: np.ndarray) -> np.ndarray:
+        """The deployed, noise-free policy (B, N, O) -> (B, N, A): the target actors if
+        ``config.deploy_target_actor`` (their Polyak average), else the live actors."""
+        if not self.config.deploy_target_actor:
+            return self.act(obs)
+        x = obs.transpose(1, 0, 2).astype(self.actors.dtype)
+        return np.tanh(self.targets["actors"](x)).transpose(1, 0, 2).astype(np.float64)
+
+    def deployed_actor_params(self) -> np.ndarray:
+        """The parameters :meth:`policy` uses (what a shipped checkpoint keeps)."""
+        return (self.targets["actors"] if self.config.deploy_target_actor else self.actors).params
+
     def approx_mean(self, obs: np.ndarray) -> np.ndarray:
         """Agent i's estimate of agent j's action (mean of mu^_i^j), (B, N, N-1, A) for
         obs (B, N, O); entry [b, i, m] models agent ``others[i][m]``."""

@@ -55,14 +55,14 @@ def evaluate_agent(agent: MADDPG, scenario: Scenario, cfg: TrainConfig, n_random
     """Deterministic 40 s rollouts from the paper start and ``n_random`` fixed random starts."""
     env_cfg = cfg.env
     steps = int(round(EVAL_SECONDS / env_cfg.dt))
-    paper = metrics(rollout(agent.act, scenario, env_cfg, steps))
+    paper = metrics(rollout(agent.policy, scenario, env_cfg, steps))
     out = {"paper_final_error_max": paper["final_error_max"],
            "paper_min_pair": paper["min_pair_distance"],
            "paper_success": paper["success_rate"],
            "paper_strict": float(paper["final_error_max"] <= STRICT_TOL and paper["min_pair_distance"] >= STRICT_PAIR)}
     if n_random:
         p, th = random_starts(np.random.default_rng(EVAL_SEED), n_random, scenario, env_cfg)
-        rnd = metrics(rollout(agent.act, scenario, env_cfg, steps, p, th))
+        rnd = metrics(rollout(agent.policy, scenario, env_cfg, steps, p, th))
         out["random_success"] = rnd["success_rate"]
         out["random_final_error_mean"] = rnd["final_error_mean"]
     return out
