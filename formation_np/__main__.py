@@ -1,14 +1,19 @@
-"""``python -m formation_np``: the project's front door (a short tour until the figures exist)."""
-import numpy as np
+"""``python -m formation_np``: where to start."""
 
-from formation_np.nn import MLP
+TOUR = """formation_np: multi-robot formation control with MADDPG and policy estimation, in NumPy.
+
+  python -m formation_np.reproduce --fig 7      the paper's Fig. 7 from the shipped weights
+  python -m formation_np.reproduce --fig all    every figure (figures/)
+  python -m formation_np.evaluate --json        metrics of the shipped unicycle policy
+  python -m formation_np.train                  train the unicycle policy from scratch (minutes)
+  python -m formation_np.ablation               estimated vs true policies, 3 seeds each
+  python -m formation_np.bench                  how fast the update and the environment run
+
+The chapters (chapters/*.py, jupytext notebooks) teach the paper end to end."""
 
 
 def main() -> None:
-    rng = np.random.default_rng(0)
-    net = MLP((4, 64, 64, 2), K=4, output="tanh", rng=rng)
-    y = net(rng.standard_normal((4, 8, 4)))
-    print(f"formation_np: 4 stacked actors, outputs {y.shape}, max |a| = {np.abs(y).max():.4f}")
+    print(TOUR)
 
 
 if __name__ == "__main__":

@@ -158,7 +158,9 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
                 next_eval += cfg.eval_every
                 ev = evaluate_agent(agent, scenario, cfg, cfg.eval_random_starts)
                 ev.update(transitions=transitions, updates=agent.updates,
-                          seconds=round(time.perf_counter() - t0, 2))
+                          seconds=round(time.perf_counter() - t0, 2),
+                          approx_error=last.get("approx_error", float("nan")),
+                          critic_loss=last.get("critic", float("nan")))
                 res.evals.append(ev)
                 if out is not None:
                     if len(res.evals) == 1 and not resume:

@@ -90,3 +90,14 @@ def test_evaluate_cli_bad_inputs(tmp_path, smoke_run):
     assert p.returncode == 2 and "missing key 'initial_positions'" in p.stderr and "Traceback" not in p.stderr
     p = run("formation_np.evaluate", "--checkpoint", str(out / "best.npz"), "--robot", "unicycle")
     assert p.returncode == 2 and "observes" in p.stderr
+
+
+def test_ablation_cli_smoke(tmp_path):
+    p = run("formation_np.ablation", "--preset", "smoke", "--seeds", "1", "--transitions", "1000",
+            "--out", str(tmp_path / "runs"), "--figure", str(tmp_path / "a.png"), "--json", str(tmp_path / "a.json"))
+    assert p.returncode == 0, p.stdout + p.stderr
+    summary = json.loads((tmp_path / "a.json").read_text())
+    assert set(summary["runs"]) == {"estimated", "true"}
+    assert summary["runs"]["estimated"][0]["approx_error_last"] > 0
+    assert summary["runs"]["true"][0]["approx_error_last"] is None
+    assert (tmp_path / "a.png").stat().st_size > 5000

@@ -1,0 +1,150 @@
+"""The ablation the paper's claim rests on: estimated against true policies (Eq. 13 vs 11).
+
+``python -m formation_np.ablation [--seeds 3] [--transitions T] [--jobs 2] [--preset NAME]
+[--out runs/ablation] [--figure figures/ablation.png]``
+
+Trains the preset with ``policy_estimation`` on (critic targets from agent i's approximations
+of the others, Eq. 13) and off (the others' true target policies, plain MADDPG), for each seed,
+as parallel subprocesses (``OPENBLAS_NUM_THREADS=1`` each), then draws the learning curves
+(band over seeds), the paper-start error of the periodic evaluations, and the approximators'
+error |mu^_i^j - mu_j|, and writes a JSON summary. Runs already finished in ``--out`` are reused.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+VARIANTS = {"estimated": [], "true": ["--no-estimation"]}
+
+
+def read_csv(path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path) -> None:
+    """Train every (variant, seed) not yet finished, ``jobs`` at a time."""
+    todo = []
+    for name, flags in VARIANTS.items():
+        for seed in seeds:
+            d = out / f"{name}_s{seed}"
+            if (d / "final.npz").exists() and (d / "evals.csv").exists():
+                continue
+            cmd = [sys.executable, "-m", "formation_np.train", "--preset", preset, "--seed", str(seed),
+                   "--out", str(d), "--transitions", str(transitions), *flags]
+            todo.append((d, cmd))
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    running = []
+    while todo or running:
+        while todo and len(running) < jobs:
+            d, cmd = todo.pop(0)
+            d.mkdir(parents=True, exist_ok=True)
+            log = open(d / "train.log", "w")
+            running.append((d, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log))
+            print(f"started {d.name}", flush=True)
+        time.sleep(2)
+        for item in list(running):
+            d, proc, log = item
+            if proc.poll() is not None:
+                log.close()
+                running.remove(item)
+                print(f"finished {d.name} (exit {proc.returncode})", flush=True)
+                if proc.returncode != 0:
+                    raise RuntimeError(f"training {d.name} failed; see {d / 'train.log'}")
+
+
+def _finite_or_none(text):
+    v = float(text)
+    return v if np.isfinite(v) else None
+
+
+def summarise(out: Path, seeds) -> dict:
+    """Per variant: first strict paper-start success, best evaluation, approximator error."""
+    res = {}
+    for name in VARIANTS:
+        runs = []
+        for seed in seeds:
+            d = out / f"{name}_s{seed}"
+            evals = read_csv(d / "evals.csv")
+            first = next((e for e in evals if float(e["paper_strict"]) == 1.0), None)
+            runs.append({
+                "seed": seed,
+                "first_success_transitions": int(first["transitions"]) if first else None,
+                "first_success_seconds": float(first["seconds"]) if first else None,
+                "best_random_success": max(float(e.get("random_success", 0)) for e in evals),
+                "final_paper_error_max": float(evals[-1]["paper_final_error_max"]),
+                "strict_fraction_of_evals": float(np.mean([float(e["paper_strict"]) for e in evals])),
+                "approx_error_last": _finite_or_none(evals[-1]["approx_error"]),
+            })
+        res[name] = runs
+    return res
+
+
+def figure(out: Path, seeds, window: int = 200):
+    from formation_np import plots
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for k, name in enumerate(VARIANTS):
+        color = plots.COLORS[k]
+        curves, evals = [], []
+        for seed in seeds:
+            d = out / f"{name}_s{seed}"
+            curves.append(plots.moving_average([float(r["reward"]) for r in read_csv(d / "episodes.csv")], window))
+            evals.append(read_csv(d / "evals.csv"))
+        n = min(len(c) for c in curves)
+        y = np.array([c[:n] for c in curves])
+        axes[0].plot(y.mean(0), color=color, label=f"{name} policies ({len(seeds)} seeds)")
+        axes[0].fill_between(np.arange(n), y.min(0), y.max(0), color=color, alpha=0.2)
+        for j, ev in enumerate(evals):
+            t = [int(e["transitions"]) for e in ev]
+            axes[1].semilogy(t, [float(e["paper_final_error_max"]) for e in ev], color=color, alpha=0.7,
+                             label=name if j == 0 else None)
+            if name == "estimated":
+                axes[2].plot(t, [float(e["approx_error"]) for e in ev], color=color, alpha=0.8,
+                             label=f"seed {seeds[j]}")
+    axes[0].set(xlabel="episode", ylabel=f"episode reward (moving average of {window})", title="learning curves")
+    axes[1].axhline(0.05, color="k", ls=":", lw=1)
+    axes[1].set(xlabel="transitions", ylabel="paper start: max final error (m)", title="periodic evaluations")
+    axes[2].set(xlabel="transitions", ylabel="mean |mu^_i^j(o_j) - mu_j(o_j)|", title="policy estimation error")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m formation_np.ablation", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="point")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--transitions", type=int, default=300_000)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", default="runs/ablation")
+    ap.add_argument("--figure", default="figures/ablation.png")
+    ap.add_argument("--json", default="figures/ablation.json")
+    args = ap.parse_args(argv)
+    out, seeds = Path(args.out), list(range(args.seeds))
+    run_all(args.preset, seeds, args.transitions, args.jobs, out)
+    summary = {"command": "python -m formation_np.ablation " + " ".join(argv if argv is not None else sys.argv[1:]),
+               "preset": args.preset, "transitions": args.transitions, "runs": summarise(out, seeds)}
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(summary, indent=1))
+    fig = figure(out, seeds)
+    fig.savefig(args.figure, dpi=100)
+    print(args.figure)
+    print(args.json)
+    print(json.dumps(summary["runs"], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""Speed of the pieces that training spends its time in: ``python -m formation_np.bench [--json] [--quick]``.
+
+Measures, as median / p10 / p90 over many repetitions after a warm-up:
+
+(a) one full update step of all agents (approximators, critic targets, critics, actors, soft
+    updates, minibatch sampling included) at the size of ``shared/bench`` (N = 4, observation
+    12, batch 130, 2 x 64 hidden, float32: the reference the PyTorch scripts time) and at the
+    shipped configuration's size;
+(b) one environment step for B = 1 and B = 256 environments (unicycle, 4 substeps);
+(c) end-to-end training throughput: environment transitions per second of the training loop,
+    updates included, at the shipped configuration.
+
+One difference from ``shared/bench``: this project samples one minibatch for all agents (the
+same S transitions train every agent), the reference draws one per agent; the FLOPs are the same.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+
+from formation_np.config import EnvConfig, preset
+from formation_np.env import FormationEnv
+from formation_np.maddpg import MADDPG
+from formation_np.replay import ReplayBuffer
+
+REFERENCE = {"obs_dim": 12, "batch": 130, "hidden": (64, 64)}
+
+
+def _stats(seconds, scale: float = 1e3) -> dict:
+    a = np.asarray(seconds) * scale
+    return {"median": float(np.median(a)), "p10": float(np.percentile(a, 10)),
+            "p90": float(np.percentile(a, 90))}
+
+
+def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 20, dtype="float32",
+                seed: int = 0) -> dict:
+    """ms per full update of 4 agents, from a 100,000-transition buffer of random data."""
+    rng = np.random.default_rng(seed)
+    cfg = preset("unicycle").replace(batch_size=batch, hidden=tuple(hidden), dtype=dtype)
+    N, A = 4, 2
+    agent = MADDPG(N, obs_dim, A, cfg, rng)
+    buf = ReplayBuffer(100_000, N, obs_dim, A, np.dtype(dtype))
+    for _ in range(10):
+        buf.add(rng.standard_normal((10_000, N, obs_dim)), rng.uniform(-1, 1, (10_000, N, A)),
+                -rng.random((10_000, N)), rng.standard_normal((10_000, N, obs_dim)),
+                (rng.random((10_000, N)) < 0.01).astype(float))
+    for _ in range(warmup):
+        agent.update(buf.sample(batch, rng))
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        agent.update(buf.sample(batch, rng))
+        times.append(time.perf_counter() - t0)
+    return _stats(times)
+
+
+def time_env(B: int, steps: int, seed: int = 0) -> dict:
+    """us per environment step of B unicycle environments."""
+    rng = np.random.default_rng(seed)
+    env = FormationEnv(config=EnvConfig(robot="unicycle"), n_envs=B)
+    env.reset(rng)
+    acts = rng.uniform(-1, 1, (64, B, env.N, 2))
+    times = []
+    for k in range(steps + 10):
+        t0 = time.perf_counter()
+        _, _, _, ended, _ = env.step(acts[k % 64])
+        if ended.any():
+            env.reset(rng, mask=ended)
+        if k >= 10:
+            times.append(time.perf_counter() - t0)
+    return _stats(times, 1e6)
+
+
+def train_throughput(transitions: int, seed: int = 0) -> float:
+    """Environment transitions per second of the training loop, updates included (no evaluation)."""
+    from formation_np.train import train
+    cfg = preset("unicycle")
+    cfg = cfg.replace(total_transitions=cfg.warmup + transitions, eval_every=10**9)
+    t0 = time.perf_counter()
+    train(cfg.replace(total_transitions=cfg.warmup), seed=seed, progress=lambda s: None)
+    warm = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = train(cfg, seed=seed, progress=lambda s: None)
+    total = time.perf_counter() - t0
+    # subtract the warm-up phase (random actions, no updates), timed separately
+    return transitions / max(total - warm, 1e-9) if res else float("nan")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m formation_np.bench", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions (a rough number in seconds)")
+    args = ap.parse_args(argv)
+    n_up = 60 if args.quick else 300
+    n_env = 200 if args.quick else 2000
+    shipped = preset("unicycle")
+    ship_obs = FormationEnv(config=shipped.env).obs_dim
+    say = (lambda *a: None) if args.json else print
+    say("timing the update step at the reference size ...")
+    ref = time_update(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"], n_up)
+    say(f"  {ref['median']:.2f} ms (p10 {ref['p10']:.2f}, p90 {ref['p90']:.2f})")
+    say("timing the update step at the shipped size ...")
+    ship = time_update(ship_obs, shipped.batch_size, shipped.hidden, n_up, dtype=shipped.dtype)
+    say(f"  {ship['median']:.2f} ms")
+    say("timing environment steps ...")
+    e1, e256 = time_env(1, n_env), time_env(256, max(n_env // 4, 50))
+    say(f"  B=1: {e1['median']:.1f} us; B=256: {e256['median']:.0f} us a step")
+    say("timing end-to-end training ...")
+    thr = train_throughput(4_000 if args.quick else 20_000)
+    say(f"  {thr:.0f} transitions/s")
+    out = {
+        "update_ms_median": ref["median"], "update_ms_p10": ref["p10"], "update_ms_p90": ref["p90"],
+        "update_reference": {**REFERENCE, "hidden": list(REFERENCE["hidden"]), "dtype": "float32", "n_agents": 4},
+        "update_ms_median_shipped": ship["median"], "update_ms_p10_shipped": ship["p10"],
+        "update_ms_p90_shipped": ship["p90"],
+        "obs_dim": ship_obs, "hidden": list(shipped.hidden), "batch": shipped.batch_size, "dtype": shipped.dtype,
+        "env_step_us_b1": e1["median"], "env_step_us_b256": e256["median"],
+        "env_agent_steps_per_s_b256": 256 * 4 / (e256["median"] * 1e-6),
+        "train_env_steps_per_s": thr,
+        "updates_per_vector_step": shipped.updates_per_step, "n_envs": shipped.n_envs,
+        "repetitions": {"update": n_up, "env_b1": n_env},
+        "numpy": np.__version__, "python": platform.python_version(),
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>28}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
