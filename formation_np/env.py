@@ -42,6 +42,25 @@ from formation_np.kinematics import (clip_speed, double_integrator_step, heading
 from formation_np.scenario import Scenario, paper_scenario, random_positions
 
 
+def observation_slices(n_agents: int, observation: str = "neighbours", robot: str = "unicycle") -> dict:
+    """Name -> slice of one robot's observation (the table in the module docstring).
+
+    Names: "q", "error", and for "neighbours" "rel_pos", "rel_vel"; for "paper" "pos";
+    for the unicycle also "vel" (own actual velocity) and "heading" (cos, sin)."""
+    k = 2 * (n_agents - 1)
+    if observation == "neighbours":
+        names = [("q", 2), ("error", 2), ("rel_pos", k), ("rel_vel", k)]
+    else:
+        names = [("pos", 2), ("q", 2), ("error", 2)]
+    if robot == "unicycle":
+        names += [("vel", 2), ("heading", 2)]
+    out, off = {}, 0
+    for name, width in names:
+        out[name] = slice(off, off + width)
+        off += width
+    return out
+
+
 def pair_distances(p: np.ndarray) -> np.ndarray:
     """Distances between every two robots, (B, N, N), m; +inf on the diagonal."""
     n = p.shape[-2]
@@ -85,8 +104,8 @@ class FormationEnv:
     @property
     def obs_dim(self) -> int:
         """O, the length of one robot's observation."""
-        base = 4 + 4 * (self.N - 1) if self.config.observation == "neighbours" else 6
-        return base + (4 if self.config.robot == "unicycle" else 0)
+        sl = observation_slices(self.N, self.config.observation, self.config.robot)
+        return max(s.stop for s in sl.values())
 
     act_dim = 2
 

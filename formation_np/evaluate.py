@@ -139,6 +139,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="steps a rollout (default: 40 s)")
     ap.add_argument("--shift", type=float, nargs=3, metavar=("X", "Y", "THETA"), default=None,
                     help="move and turn the formation's reference to [x_c, y_c, theta_c]")
+    ap.add_argument("--controller", default="learned", choices=["learned", "pd_potential", "orca"],
+                    help="the learned policy (default) or a classical baseline (formation_np.baselines)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     try:
@@ -175,8 +177,12 @@ def main(argv=None) -> int:
         scenario = scenario.with_reference(np.array([x, y, th]) + scenario.reference)
         starts = starts @ R.T + [x, y]
         headings = headings + th
+    if args.controller != "learned":
+        from formation_np.baselines import CONTROLLERS
+        policy = CONTROLLERS[args.controller](env_cfg)
     m = metrics(rollout(policy, scenario, env_cfg, steps, starts, headings))
-    m.update(checkpoint=str(path), robot=args.robot, scenario=args.scenario, steps=steps)
+    m.update(controller=args.controller, checkpoint=str(path) if args.controller == "learned" else None,
+             robot=args.robot, scenario=args.scenario, steps=steps)
     if args.json:
         print(json.dumps(m))
     else:
