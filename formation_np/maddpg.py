@@ -169,7 +169,7 @@ class MADDPG:
         loss = -(gaussian_log_prob(target, mean, log_std) + lam * gaussian_entropy(log_std)).mean(1).sum()
         dmean, dls = gaussian_log_prob_grads(target, mean, log_std)
         dout = np.concatenate([-dmean * (1.0 - mean * mean), -(dls + lam) * mask], -1) / S
-        self.approx.backward(cache, dout.astype(o.dtype), input_grad=False)
+        self.approx.backward(cache, dout.astype(o.dtype, copy=False), input_grad=False)
         return float(loss)
 
     def critic_target(self, next_obs: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:

@@ -39,19 +39,34 @@ class Adam:
         self.params, self.lr, self.b1, self.b2, self.eps = params, float(lr), b1, b2, eps
         self.m = np.zeros_like(params)
         self.v = np.zeros_like(params)
+        self._buf = np.zeros_like(params)
         self.t = 0
 
     def step(self, grad: np.ndarray) -> None:
-        """One Adam step along ``grad`` (same shape as ``params``)."""
+        """One Adam step along ``grad`` (same shape as ``params``).
+
+        Computed in the form of Kingma & Ba's Sec. 2 (last paragraph), which equals Algorithm 1
+        exactly: with lr_t = lr sqrt(1 - b2^t) / (1 - b1^t) and eps_t = eps sqrt(1 - b2^t),
+        lr m^ / (sqrt(v^) + eps) = lr_t m / (sqrt(v) + eps_t); in place, with no temporaries
+        beyond one buffer.
+        """
         _check_same(grad, self.params, "grad", "params")
         self.t += 1
+        buf = self._buf
+        np.multiply(grad, 1 - self.b1, out=buf)
         self.m *= self.b1
-        self.m += (1 - self.b1) * grad
+        self.m += buf
+        np.multiply(grad, grad, out=buf)
+        buf *= 1 - self.b2
         self.v *= self.b2
-        self.v += (1 - self.b2) * (grad * grad)
-        m_hat = self.m / (1 - self.b1 ** self.t)
-        v_hat = self.v / (1 - self.b2 ** self.t)
-        self.params -= self.lr * m_hat / (np.sqrt(v_hat) + self.eps)
+        self.v += buf
+        c2 = np.sqrt(1 - self.b2 ** self.t)
+        lr_t = self.lr * c2 / (1 - self.b1 ** self.t)
+        np.sqrt(self.v, out=buf)
+        buf += self.eps * c2
+        np.divide(self.m, buf, out=buf)
+        buf *= lr_t
+        self.params -= buf
 
     def state(self) -> dict:
         """Arrays that resume the optimiser exactly (for checkpoints)."""
