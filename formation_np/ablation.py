@@ -30,10 +30,11 @@ def read_csv(path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path) -> None:
-    """Train every (variant, seed) not yet finished, ``jobs`` at a time."""
+def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants=None) -> None:
+    """Train every (variant, seed) not yet finished, ``jobs`` at a time; ``variants`` maps a
+    name to extra ``formation_np.train`` flags (default: estimated vs true policies)."""
     todo = []
-    for name, flags in VARIANTS.items():
+    for name, flags in (VARIANTS if variants is None else variants).items():
         for seed in seeds:
             d = out / f"{name}_s{seed}"
             if (d / "final.npz").exists() and (d / "evals.csv").exists():

@@ -69,6 +69,14 @@ class EnvConfig:
     consensus on the initial estimates."""
     consensus_eps: float = 0.25
     """Consensus step size; checked against 2 / lambda_max(L + G)."""
+    link_dropout: float = 0.0
+    """Probability that a communication link fails in one step, independently per edge and step
+    (intermittent links, the paper's future work); 0 keeps G fixed."""
+    switch_every: int = 0
+    """If > 0, the graph switches every ``switch_every`` steps between its even-numbered and its
+    odd-numbered edges (two sparser graphs whose union is G: a switching topology)."""
+    link_seed: int = 0
+    """Seed of the link failures, so rollouts stay reproducible."""
     initial_estimate: str = "reference"
     """Initial reference estimates: "reference" (every robot starts with the true s^r, as the
     paper's Figs. 3-4 imply: the targets are fixed at +-1.5 m from t = 0) or "own" (robot i starts
@@ -89,6 +97,10 @@ class EnvConfig:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if not 0.0 <= self.random_start_prob <= 1.0:
             raise ValueError(f"random_start_prob must lie in [0, 1], got {self.random_start_prob}")
+        if not 0.0 <= self.link_dropout < 1.0:
+            raise ValueError(f"link_dropout must lie in [0, 1), got {self.link_dropout}")
+        if int(self.switch_every) != self.switch_every or self.switch_every < 0:
+            raise ValueError(f"switch_every must be an integer >= 0, got {self.switch_every!r}")
         if self.random_min_separation < 0:
             raise ValueError("random_min_separation must be >= 0 m")
 

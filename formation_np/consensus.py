@@ -148,11 +148,15 @@ class Consensus:
             lam = lam[1:]   # the zero eigenvalue carries the preserved average
         return float(np.max(np.abs(1.0 - self.eps * lam))) if lam.size else 0.0
 
-    def step(self, est: np.ndarray, reference=None, ref_velocity=None, dt: float = 0.0) -> np.ndarray:
+    def step(self, est: np.ndarray, reference=None, ref_velocity=None, dt: float = 0.0,
+             links: np.ndarray | None = None) -> np.ndarray:
         """One consensus step.
 
         est : (B, N, 3) estimates [x_c, y_c, theta_c];  reference : (B, 3) or (3,), needed when
-        pinned;  ref_velocity : (B, 3) or (3,) or None, fed forward times dt if ``feedforward``.
+        pinned;  ref_velocity : (B, 3) or (3,) or None, fed forward times dt if ``feedforward``;
+        links : (B, N, N) symmetric 0/1 mask of the edges that work this step (intermittent links,
+        switching topologies), default all. A subgraph of G has no larger lambda_max, so the step
+        stays stable; convergence then needs the leader to reach everyone *over time*.
         Returns the new estimates (B, N, 3), headings wrapped to [-pi, pi).
         """
         n = len(self.A)
@@ -160,7 +164,12 @@ class Consensus:
             raise ValueError(f"est must have shape (B, {n}, 3), got {est.shape}")
         diff = est[:, None, :, :] - est[:, :, None, :]          # (B, i, j, 3): s_j - s_i
         diff[..., 2] = wrap_angle(diff[..., 2])
-        delta = np.einsum("ij,bijc->bic", self.A, diff)
+        if links is None:
+            delta = np.einsum("ij,bijc->bic", self.A, diff)
+        else:
+            if links.shape != (est.shape[0], n, n):
+                raise ValueError(f"links must have shape (B, {n}, {n}), got {links.shape}")
+            delta = np.einsum("bij,bijc->bic", self.A * links, diff)
         if self.pinned:
             if reference is None:
                 raise ValueError("a pinned consensus needs the reference (B, 3) or (3,)")

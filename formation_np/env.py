@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from formation_np.config import EnvConfig
-from formation_np.consensus import Consensus, desired_positions, rotation
+from formation_np.consensus import Consensus, adjacency, desired_positions, graph_edges, rotation
 from formation_np.kinematics import (clip_speed, double_integrator_step, heading_vector,
                                      off_axle_point, unicycle_step, wrap_angle)
 from formation_np.scenario import Scenario, paper_scenario, random_positions
@@ -98,6 +98,9 @@ class FormationEnv:
         self.est = np.zeros((B, N, 3))     # reference estimates s^r_i
         self.ref = np.zeros((B, 3))        # the reference s^r itself
         self.t = np.zeros(B, dtype=int)    # steps taken in the current episode
+        self.link_rng = np.random.default_rng(self.config.link_seed)
+        edges = np.array(graph_edges(self.scenario.graph, N), int).reshape(-1, 2)
+        self._edge_parity = [adjacency(N, edges[k::2]) for k in (0, 1)]
         self.prev_nearest = np.zeros((B, N))
 
     # ---- sizes ----------------------------------------------------------------------------
@@ -201,7 +204,7 @@ class FormationEnv:
             self.p = off_axle_point(self.r, self.theta, cfg.off_axle)
             self.vel = (self.p - p_old) / cfg.dt
         # estimates mix with the reference of this step, then both advance by dt v^r together
-        self.est = self.consensus.step(self.est, self.ref, sc.reference_velocity, cfg.dt)
+        self.est = self.consensus.step(self.est, self.ref, sc.reference_velocity, cfg.dt, self._links())
         self.ref = self.ref + cfg.dt * sc.reference_velocity
         self.ref[:, 2] = wrap_angle(self.ref[:, 2])
         nearest = pair_distances(self.p).min(-1)
@@ -212,6 +215,20 @@ class FormationEnv:
         self.t += 1
         ended = collided.any(1) | (self.t >= cfg.episode_steps)
         return self.observe(), reward, collided, ended, {"collided": collided, "nearest": nearest}
+
+    def _links(self) -> np.ndarray | None:
+        """(B, N, N) working links this step (EnvConfig.link_dropout, switch_every), or None."""
+        cfg = self.config
+        if not cfg.link_dropout and not cfg.switch_every:
+            return None
+        links = np.ones((self.B, self.N, self.N))
+        if cfg.switch_every:
+            phase = (self.t // cfg.switch_every) % 2                       # (B,)
+            links = np.stack(self._edge_parity)[phase]
+        if cfg.link_dropout:
+            up = np.triu(self.link_rng.random((self.B, self.N, self.N)) >= cfg.link_dropout, 1)
+            links = links * (up | up.transpose(0, 2, 1))
+        return links
 
     def _collided(self, nearest: np.ndarray) -> np.ndarray:
         """(B, N) bool: which robots collide this step under ``config.collision_rule``."""

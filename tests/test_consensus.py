@@ -113,3 +113,18 @@ def test_eq15_moves_with_the_reference(x, y, th, dth, seed):
 def test_eq15_hand_worked():
     est = np.array([[1.0, 2.0, np.pi / 2]])
     np.testing.assert_allclose(desired_positions(est, np.array([[1.5, 0.0]])), [[1.0, 3.5]], atol=1e-12)
+
+
+def test_intermittent_links_still_converge_and_full_mask_changes_nothing():
+    cons = Consensus.build(4, "ring", leaders=[0], eps=0.25)
+    rng = np.random.default_rng(0)
+    est0 = rng.uniform(-1, 1, (2, 4, 3))
+    full = np.ones((2, 4, 4))
+    np.testing.assert_allclose(cons.step(est0, np.zeros(3), links=full), cons.step(est0, np.zeros(3)))
+    est = est0
+    for _ in range(400):
+        up = np.triu(rng.random((2, 4, 4)) > 0.5, 1)
+        est = cons.step(est, np.zeros(3), links=(up | up.transpose(0, 2, 1)).astype(float))
+    np.testing.assert_allclose(est, 0.0, atol=1e-3)
+    with pytest.raises(ValueError, match="links must have shape"):
+        cons.step(est0, np.zeros(3), links=np.ones((4, 4)))

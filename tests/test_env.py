@@ -201,3 +201,13 @@ def test_random_starts_respect_separation_and_seed():
     assert d.min() >= 0.8 and np.abs(a).max() <= 2.5
     with pytest.raises(ValueError, match="could not place"):
         random_positions(RNG(), 1, 30, 0.5, 0.8, max_tries=20)
+
+
+@pytest.mark.parametrize("changes", [{"link_dropout": 0.5}, {"switch_every": 5}, {"link_dropout": 0.3, "switch_every": 3}])
+def test_consensus_converges_with_intermittent_or_switching_links(changes):
+    cfg = EnvConfig(robot="point", initial_estimate="own", episode_steps=1000, random_headings=False, **changes)
+    env = FormationEnv(config=cfg, n_envs=2)
+    env.reset(RNG(), random_prob=0.0)
+    for _ in range(500):
+        env.step(np.zeros((2, 4, 2)))
+    np.testing.assert_allclose(env.est, 0.0, atol=1e-3)

@@ -1,0 +1,92 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+# ---
+
+# %% [markdown]
+# # 10 · Beyond the paper: is learning worth it?
+#
+# The paper compares its learned controller with nothing. This chapter puts it next to two
+# classical controllers on the *same* world, observation and metrics (`formation_np.baselines`):
+#
+# * **PD + artificial potentials** — $a_i = k_p e_i - k_d q_i + \sum_j k_r (1/d_{ij} - 1/d_0)/d_{ij}^2\,\hat n_{ij}$,
+#   the rule-based approach the paper cites;
+# * **ORCA** (reciprocal velocity obstacles) — each robot takes the velocity closest to its
+#   preferred one among those that avoid every neighbour for a time horizon, each taking half the
+#   avoidance.
+#
+# The full study (`python -m formation_np.study`, tables in `figures/study.md`) also varies
+# sensing and actuation noise, moves the reference, breaks communication links, and changes N
+# and the shape. Here is a small version you can run in seconds.
+
+# %%
+import numpy as np
+
+from formation_np import book, plots
+from formation_np.baselines import orca, pd_potential
+from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
+from formation_np.scenario import paper_scenario
+from formation_np.study import with_noise
+
+book.show(orca)
+learned, cfg, _ = load_policy(shipped_checkpoint("unicycle"))
+sc = paper_scenario()
+k = book.budget(100, 10)
+p, th = random_starts(np.random.default_rng(0), k, sc, cfg.env)
+results = {}
+for name, pol in {"learned": learned, "pd_potential": pd_potential(cfg.env), "orca": orca(cfg.env)}.items():
+    m = metrics(rollout(pol, sc, cfg.env, 200, p, th))
+    results[name] = m
+    print(f"{name:>13}: success {m['success_rate']:.0%}, collisions {m['collision_rate']:.0%}, "
+          f"closest pair {m['min_pair_distance']:.2f} m, settling {m['settling_time_mean']} s")
+
+# %% [markdown]
+# ## Noise
+# The learned policy never saw noise in training. Add Gaussian noise to every position a robot
+# observes:
+
+# %%
+import matplotlib.pyplot as plt
+
+sigmas = (0.0, 0.02, 0.05)
+fig, ax = plt.subplots(figsize=(5, 3.5))
+for name, make in {"learned": lambda: learned, "pd_potential": lambda: pd_potential(cfg.env), "orca": lambda: orca(cfg.env)}.items():
+    rates = [metrics(rollout(with_noise(make(), 4, "unicycle", np.random.default_rng(1), s), sc, cfg.env, 200, p, th))["success_rate"]
+             for s in sigmas]
+    ax.plot(sigmas, rates, "o-", label=name)
+ax.set(xlabel="sensing noise sigma (m)", ylabel="success rate"); ax.legend(); ax.grid(alpha=0.3)
+fig.tight_layout()
+print(book.save(fig, "10_noise.png"))
+
+# %% [markdown]
+# ## ORCA's one weakness here: perfect symmetry
+# Two robots swapping places exactly head on stop facing each other — safe, but stuck. The
+# slightest asymmetry resolves it. (The test suite pins this down.)
+
+# %%
+from formation_np.config import EnvConfig
+from formation_np.scenario import Scenario
+swap = Scenario(initial_positions=[[-2.0, 0.0], [2.0, 0.0]], offsets=[[2.0, 0.0], [-2.0, 0.0]], initial_headings=[0.0, np.pi])
+env_cfg = EnvConfig(robot="unicycle", random_headings=False)
+ro = rollout(orca(env_cfg), swap, env_cfg, 200)
+print("head-on swap with ORCA: final error", round(metrics(ro)["final_error_max"], 2), "m")
+print(book.save(plots.trajectories(ro, title="ORCA, exactly head on"), "10_deadlock.png"))
+
+# %% [markdown]
+# > **What the paper does not say.** Whether learning beats the classical answer. On this task,
+# > measured here, it does not: ORCA reaches the formation from every random start we tried, on
+# > both robot models, without any training, and degrades least under noise. The learned policy
+# > is competitive (about 95 % of random starts) and handles the turn-rate limit without being
+# > told about it — but a textbook should say plainly that a well-chosen classical controller
+# > wins this benchmark. Where learning could pay off is where no model is at hand: unknown
+# > dynamics, rewards that are hard to write as a velocity preference, or other agents that are
+# > not reciprocal.
+#
+# ## Exercises
+# 1. Break ORCA's symmetry deadlock with a small bias (e.g. always prefer passing on the right).
+# 2. Make one robot non-cooperative (it ignores the others). Which controller copes best?
+# 3. Train a policy with sensing noise in its observations (add it in `FormationEnv.observe`). Does robustness improve?
