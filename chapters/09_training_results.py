@@ -78,19 +78,25 @@ print(f"shifted by ({x}, {y}) m, turned {t} rad: final error max {sh['final_erro
 
 # %% [markdown]
 # ## γ = 0.001, Table I's rates, and the ablation
-# Measured runs are summarised in `figures/README.md` with the commands that made them. In
-# short: **γ = 0.001 works** because the reward (16) is computed on the next state, so a
+# Measured runs are summarised in `figures/README.md` and `figures/study.md` with the commands
+# that made them. In short: **γ = 0.001 works** because the reward (16) is computed on the next state, so a
 # nearly myopic critic is a one-step look-ahead of the very quantity to minimise, including the
 # −10 a step would cause; a standard γ must learn a long-horizon value from a sparse
 # collision signal. The ablation of the paper's claim — estimated against true policies — is
-# in the same file.
+# in `figures/ablation.json` (`python -m formation_np.ablation`):
 
 # %%
-results = Path("figures") / "results.json"
-if results.exists():
-    print(json.dumps(json.loads(results.read_text()), indent=1)[:3000])
+ablation = Path("figures") / "ablation.json"
+if ablation.exists():
+    data = json.loads(ablation.read_text())
+    print("made by:", data["command"])
+    for variant, runs in data["runs"].items():
+        first = [r["first_success_transitions"] for r in runs]
+        best = [r["best_random_success"] for r in runs]
+        print(f"{variant:>9} policies: first paper-start success after {first} transitions; "
+              f"best random-start success {best}")
 else:
-    print("figures/results.json not found (run from the repository root to see the measured table)")
+    print("figures/ablation.json not found (run from the repository root, or run python -m formation_np.ablation)")
 
 # %% [markdown]
 # > **What the paper does not say.** How long training takes and which checkpoint to keep. The

@@ -64,16 +64,16 @@ print(book.save(fig, "10_noise.png"))
 
 # %% [markdown]
 # ## ORCA's one weakness here: perfect symmetry
-# Two robots swapping places exactly head on stop facing each other — safe, but stuck. The
-# slightest asymmetry resolves it. (The test suite pins this down.)
+# Two point robots swapping places exactly head on stop facing each other — safe, but stuck.
+# The slightest asymmetry resolves it: on the unicycle even float rounding in the heading does.
 
 # %%
 from formation_np.config import EnvConfig
 from formation_np.scenario import Scenario
 swap = Scenario(initial_positions=[[-2.0, 0.0], [2.0, 0.0]], offsets=[[2.0, 0.0], [-2.0, 0.0]], initial_headings=[0.0, np.pi])
-env_cfg = EnvConfig(robot="unicycle", random_headings=False)
+env_cfg = EnvConfig(robot="point", random_headings=False)
 ro = rollout(orca(env_cfg), swap, env_cfg, 200)
-print("head-on swap with ORCA: final error", round(metrics(ro)["final_error_max"], 2), "m")
+print("head-on swap with ORCA (point model): final error", round(metrics(ro)["final_error_max"], 2), "m")
 print(book.save(plots.trajectories(ro, title="ORCA, exactly head on"), "10_deadlock.png"))
 
 # %% [markdown]

@@ -15,8 +15,8 @@ so they run unchanged on the point and the unicycle model, through the same eval
   adds the half-plane of velocities that avoid j for ``horizon`` seconds if each robot takes
   half of the avoidance, and the robot takes the velocity closest to v_pref inside all
   half-planes and the speed disc; the acceleration steers its velocity state there in one step.
-  Known limit: in an *exactly* symmetric head-on swap both robots stop apart and stay there
-  (ORCA's symmetric deadlock); the slightest asymmetry resolves it.
+  Known limit: in an *exactly* symmetric head-on swap both robots can stop apart and stay there
+  (ORCA's symmetric deadlock); the slightest asymmetry, even float rounding, resolves it.
 """
 from __future__ import annotations
 

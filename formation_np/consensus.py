@@ -162,14 +162,18 @@ class Consensus:
         n = len(self.A)
         if est.ndim != 3 or est.shape[1:] != (n, 3):
             raise ValueError(f"est must have shape (B, {n}, 3), got {est.shape}")
-        diff = est[:, None, :, :] - est[:, :, None, :]          # (B, i, j, 3): s_j - s_i
-        diff[..., 2] = wrap_angle(diff[..., 2])
-        if links is None:
-            delta = np.einsum("ij,bijc->bic", self.A, diff)
-        else:
+        A = self.A
+        if links is not None:
             if links.shape != (est.shape[0], n, n):
                 raise ValueError(f"links must have shape (B, {n}, {n}), got {links.shape}")
-            delta = np.einsum("bij,bijc->bic", self.A * links, diff)
+            A = A * links
+        delta = np.empty_like(est)
+        # positions: sum_j a_ij (s_j - s_i) = (A s)_i - deg_i s_i, one matmul over the agents
+        xy = est[..., :2]
+        delta[..., :2] = A @ xy - A.sum(-1)[..., None] * xy
+        # headings: the differences must be wrapped first, so they are formed explicitly
+        th = est[..., 2]
+        delta[..., 2] = (A * wrap_angle(th[:, None, :] - th[:, :, None])).sum(-1)
         if self.pinned:
             if reference is None:
                 raise ValueError("a pinned consensus needs the reference (B, 3) or (3,)")
@@ -190,6 +194,17 @@ def rotation(theta: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
+def rotate(v: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """R(theta) v for planar vectors v (..., 2) and angles broadcasting against v[..., 0]:
+    (c x - s y, s x + c y), written out (an einsum of tiny matrices is several times slower)."""
+    c, s = np.cos(theta), np.sin(theta)
+    x, y = v[..., 0], v[..., 1]
+    out = np.empty(np.broadcast_shapes(x.shape, np.shape(c)) + (2,), np.result_type(v, c))
+    out[..., 0] = c * x - s * y
+    out[..., 1] = s * x + c * y
+    return out
+
+
 def desired_positions(est: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Eq. (15): p^d_i = (x_ci, y_ci) + R(theta_ci) f_i.
 
@@ -198,4 +213,4 @@ def desired_positions(est: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """
     if offsets.ndim != 2 or offsets.shape[1] != 2 or est.shape[-2:] != (offsets.shape[0], 3):
         raise ValueError(f"need est (..., N, 3) and offsets (N, 2), got {est.shape} and {offsets.shape}")
-    return est[..., :2] + np.einsum("...ij,...j->...i", rotation(est[..., 2]), offsets)
+    return est[..., :2] + rotate(offsets, est[..., 2])

@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from formation_np.config import EnvConfig
-from formation_np.consensus import Consensus, adjacency, desired_positions, graph_edges, rotation
+from formation_np.consensus import Consensus, adjacency, desired_positions, graph_edges, rotate
 from formation_np.kinematics import (clip_speed, double_integrator_step, heading_vector,
                                      off_axle_point, unicycle_step, wrap_angle)
 from formation_np.scenario import Scenario, paper_scenario, random_positions
@@ -192,7 +192,7 @@ class FormationEnv:
             raise ValueError("action contains NaN or inf")
         cfg, sc = self.config, self.scenario
         # the action is given in the frame of the robot's reference estimate, like its observation
-        accel = np.einsum("bnij,bnj->bni", rotation(self.est[..., 2]), cfg.a_max * np.clip(action, -1.0, 1.0))
+        accel = rotate(cfg.a_max * np.clip(action, -1.0, 1.0), self.est[..., 2])
         p_old = self.p
         if cfg.robot == "point":
             self.p, self.q = double_integrator_step(self.p, self.q, accel, cfg.dt, sc.v_max)
@@ -246,18 +246,23 @@ class FormationEnv:
 
     def observe(self) -> np.ndarray:
         """Observations (B, N, O) of the current state; see the table in the module docstring."""
-        Rt = rotation(-self.est[..., 2])                             # (B, N, 2, 2) world -> frame_i
-        to_frame = lambda v: np.einsum("bnij,bn...j->bn...i", Rt, v)
+        B, N = self.B, self.N
         err = self.desired() - self.p
         if self.config.observation == "neighbours":
             rel_p = self.p[:, self.others] - self.p[:, :, None]      # (B, N, N-1, 2)
             rel_v = self.vel[:, self.others] - self.vel[:, :, None]
-            B = self.B
-            parts = [to_frame(self.q), to_frame(err), to_frame(rel_p).reshape(B, self.N, -1),
-                     to_frame(rel_v).reshape(B, self.N, -1)]
+            parts = [self.q, err, rel_p.reshape(B, N, -1), rel_v.reshape(B, N, -1)]
         else:
-            parts = [to_frame(self.p - self.est[..., :2]), to_frame(self.q), to_frame(err)]
+            parts = [self.p - self.est[..., :2], self.q, err]
+        if self.config.robot == "unicycle":
+            parts.append(self.vel)
+        obs = np.concatenate(parts, -1)
+        # every entry so far is a planar vector (x, y): turn them all into robot i's frame at once
+        c, s = np.cos(self.est[..., 2:3]), np.sin(self.est[..., 2:3])   # rotate by -theta_ci
+        x, y = obs[..., 0::2].copy(), obs[..., 1::2].copy()
+        obs[..., 0::2] = c * x + s * y
+        obs[..., 1::2] = c * y - s * x
         if self.config.robot == "unicycle":
             rel_heading = self.theta - self.est[..., 2]
-            parts += [to_frame(self.vel), np.cos(rel_heading)[..., None], np.sin(rel_heading)[..., None]]
-        return np.concatenate(parts, -1)
+            obs = np.concatenate([obs, np.cos(rel_heading)[..., None], np.sin(rel_heading)[..., None]], -1)
+        return obs

@@ -85,14 +85,16 @@ def unicycle_step(r, theta, q, dt: float, d: float, v_max: float, w_max: float,
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
     h = dt / substeps
+    r = np.array(r, dtype=float)
     for _ in range(int(substeps)):
         v, w = commands_from_velocity(theta, q, d)
         v = np.clip(v, -v_max, v_max)
         w = np.clip(w, -w_max, w_max)
         mid = theta + 0.5 * h * w
-        r = r + (h * v)[..., None] * heading_vector(mid)
-        theta = wrap_angle(theta + h * w)
-    return r, theta, (v, w)
+        r[..., 0] += h * v * np.cos(mid)
+        r[..., 1] += h * v * np.sin(mid)
+        theta = theta + h * w
+    return r, wrap_angle(theta), (v, w)
 
 
 def off_axle_point(r: np.ndarray, theta: np.ndarray, d: float) -> np.ndarray:

@@ -21,8 +21,8 @@ def test_pd_converges_with_nobody_in_the_way(robot):
 @pytest.mark.parametrize("robot", ["point", "unicycle"])
 @pytest.mark.parametrize("offset", [0.0, 0.05])
 def test_orca_keeps_head_on_pair_apart(robot, offset):
-    """Two robots swapping places head on (exactly, and slightly off axis). Exactly head-on is
-    ORCA's known symmetric deadlock: both stop apart, safely, and never arrive."""
+    """Two robots swapping places head on (exactly, and slightly off axis). Exactly head-on can
+    hit ORCA's symmetric deadlock (both stop apart, safely), so only safety is asserted there."""
     sc = Scenario(initial_positions=[[-2.0, 0.0], [2.0, offset]], offsets=[[2.0, 0.0], [-2.0, 0.0]],
                   initial_headings=[0.0, np.pi])
     cfg = EnvConfig(robot=robot, random_headings=False)
@@ -30,8 +30,6 @@ def test_orca_keeps_head_on_pair_apart(robot, offset):
     assert m["min_pair_distance"] >= 0.6, m
     if offset:
         assert m["final_error_max"] < 0.05, m
-    else:
-        assert m["final_error_max"] > 1.0, m      # the deadlock, documented in baselines.py
 
 
 @given(st.integers(0, 2**31), st.integers(1, 4))
