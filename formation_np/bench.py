@@ -95,7 +95,10 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a rough number in seconds)")
+    ap.add_argument("--blas-threads", type=int, default=None, help="BLAS threads (default as in training: 1)")
     args = ap.parse_args(argv)
+    from formation_np.blas import cli_default, get_threads
+    cli_default(args.blas_threads)
     n_up = 60 if args.quick else 300
     n_env = 200 if args.quick else 2000
     shipped = preset("unicycle")
@@ -124,7 +127,7 @@ def main(argv=None) -> int:
         "train_env_steps_per_s": thr,
         "updates_per_vector_step": shipped.updates_per_step, "n_envs": shipped.n_envs,
         "repetitions": {"update": n_up, "env_b1": n_env},
-        "numpy": np.__version__, "python": platform.python_version(),
+        "blas_threads": get_threads(), "numpy": np.__version__, "python": platform.python_version(),
     }
     if args.json:
         print(json.dumps(out))

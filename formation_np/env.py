@@ -64,8 +64,10 @@ def observation_slices(n_agents: int, observation: str = "neighbours", robot: st
 def pair_distances(p: np.ndarray) -> np.ndarray:
     """Distances between every two robots, (B, N, N), m; +inf on the diagonal."""
     n = p.shape[-2]
-    d = np.sqrt(((p[..., :, None, :] - p[..., None, :, :]) ** 2).sum(-1))
-    return d + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
+    # written out as dx^2 + dy^2: a NumPy sum over an axis of length 2 is slow
+    dx = p[..., :, None, 0] - p[..., None, :, 0]
+    dy = p[..., :, None, 1] - p[..., None, :, 1]
+    return np.sqrt(dx * dx + dy * dy) + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
 
 
 class FormationEnv:
@@ -210,7 +212,7 @@ class FormationEnv:
         nearest = pair_distances(self.p).min(-1)
         collided = self._collided(nearest)
         err = desired_positions(self.est, sc.offsets) - self.p
-        reward = np.where(collided, cfg.collision_reward, -np.abs(err).sum(-1))
+        reward = np.where(collided, cfg.collision_reward, -(np.abs(err[..., 0]) + np.abs(err[..., 1])))
         self.prev_nearest = nearest
         self.t += 1
         ended = collided.any(1) | (self.t >= cfg.episode_steps)

@@ -245,9 +245,13 @@ def main(argv=None) -> int:
     ap.add_argument("--transitions", type=int, default=None, help="override the training budget")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a TrainConfig field, e.g. --set gamma=0.5 --set env.a_max=2 (repeatable)")
+    ap.add_argument("--blas-threads", type=int, default=None,
+                    help="BLAS threads (default 1 unless OPENBLAS_NUM_THREADS is set: faster for these small networks)")
     ap.add_argument("--no-estimation", action="store_true",
                     help="use the other agents' true target policies (plain MADDPG)")
     args = ap.parse_args(argv)
+    from formation_np.blas import cli_default
+    cli_default(args.blas_threads)
     try:
         cfg = preset(args.preset)
         scenario, rand = parse_scenario(args.scenario)

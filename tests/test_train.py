@@ -101,3 +101,14 @@ def test_ablation_cli_smoke(tmp_path):
     assert summary["runs"]["estimated"][0]["approx_error_last"] > 0
     assert summary["runs"]["true"][0]["approx_error_last"] is None
     assert (tmp_path / "a.png").stat().st_size > 5000
+
+
+def test_blas_threads_can_be_set_and_read():
+    from formation_np import blas
+    before = blas.get_threads()
+    if before is None:
+        pytest.skip("this numpy has no bundled OpenBLAS")
+    assert blas.set_threads(1) and blas.get_threads() == 1
+    blas.set_threads(before)
+    with pytest.raises(ValueError, match="positive integer"):
+        blas.set_threads(0)
