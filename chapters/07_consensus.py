@@ -69,9 +69,12 @@ for kwargs in ({"graph": [[0, 1], [2, 3]], "leaders": [0]}, {"graph": "complete"
         print("ValueError:", e)
 
 # %% [markdown]
-# ## Headings across ±π
-# Averaging 179° and −179° naively gives 0°. Consensus here mixes *wrapped differences*, so the
-# estimates meet at 180°:
+# ## Headings across ±π, and a trap
+# Averaging 179° and −179° naively gives 0°. Consensus here mixes headings as *unit vectors*
+# $(\cos\theta_i, \sin\theta_i)$ with the same linear step and reads them back as angles, so the
+# estimates meet at 180°. A first version mixed wrapped angle differences instead; on the
+# 4-ring, from random initial headings, 40 % of starts settled in "twisted" states — neighbours
+# a quarter turn apart, their wrapped differences cancelling — and never agreed with the leader.
 
 # %%
 cons = Consensus.build(2, "path", leaders=(), eps=0.25)
@@ -79,6 +82,15 @@ est = np.zeros((1, 2, 3)); est[0, :, 2] = np.deg2rad([179.0, -179.0])
 for _ in range(50):
     est = cons.step(est)
 print("agreed heading (deg):", np.rad2deg(est[0, :, 2]))
+
+# the twisted trap: headings 0, 90, 180, -90 degrees on a ring, perturbed a little (not symmetrically:
+# an exactly symmetric twisted start is an equilibrium of any such rule)
+cons = Consensus.build(4, "ring", leaders=[0], eps=0.25)
+est = np.zeros((1, 4, 3)); est[0, :, 2] = np.deg2rad([0.0, 93.0, 178.0, -88.0])
+for _ in range(300):
+    est = cons.step(est, np.zeros(3))
+print("from a near-twisted start, final headings (deg):", np.round(np.rad2deg(est[0, :, 2]), 3))
+assert np.abs(est[0, :, 2]).max() < 1e-2
 
 # %% [markdown]
 # > **What the paper does not say.** Which reference, which graph. Figures 3-4 end at

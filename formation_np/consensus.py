@@ -13,7 +13,13 @@ eps < 2 / lambda_max(L + G); the error shrinks by rho = max_k |1 - eps lambda_k|
 Average consensus (no leader) converges to the mean of the initial estimates at the rate set by
 the non-zero eigenvalues of L. A moving reference (velocity v^r) is tracked exactly when its
 velocity is fed forward to every robot (``feedforward=True``); without it the followers lag.
-Heading differences are wrapped to [-pi, pi), so estimates near +pi and -pi agree at pi.
+
+Headings are mixed as unit vectors u_i = (cos theta_i, sin theta_i) with the same linear step
+and read back as angles (estimates near +pi and -pi agree at pi). An earlier version mixed
+wrapped angle differences; from random initial headings on the 4-ring it settled in "twisted"
+states (robots a quarter turn apart, the wrapped differences cancelling) and 40 of 100 starts
+never agreed (measured by ``python -m formation_np.study``, section e). Exactly symmetric
+twisted starts remain equilibria of the vector form too, but no longer attract.
 
 Shapes: estimates (B, N, 3) for B environments of N robots; reference (B, 3) or (3,).
 """
@@ -167,21 +173,27 @@ class Consensus:
             if links.shape != (est.shape[0], n, n):
                 raise ValueError(f"links must have shape (B, {n}, {n}), got {links.shape}")
             A = A * links
-        delta = np.empty_like(est)
+        delta = np.zeros_like(est)
         # positions: sum_j a_ij (s_j - s_i) = (A s)_i - deg_i s_i, one matmul over the agents
         xy = est[..., :2]
         delta[..., :2] = A @ xy - A.sum(-1)[..., None] * xy
-        # headings: the differences must be wrapped first, so they are formed explicitly
+        # headings: mixed as unit vectors u = (cos, sin), the same linear step, then read back as
+        # an angle. Wrapped angle differences instead can settle in "twisted" states on a ring
+        # (neighbours a quarter turn apart cancel) and never agree; see the module docstring.
         th = est[..., 2]
-        delta[..., 2] = (A * wrap_angle(th[:, None, :] - th[:, :, None])).sum(-1)
+        u = np.stack([np.cos(th), np.sin(th)], -1)                 # (B, N, 2)
+        du = A @ u - A.sum(-1)[..., None] * u
         if self.pinned:
             if reference is None:
                 raise ValueError("a pinned consensus needs the reference (B, 3) or (3,)")
             ref = np.broadcast_to(np.asarray(reference, float), (est.shape[0], 3))
-            pin = ref[:, None, :] - est
-            pin[..., 2] = wrap_angle(pin[..., 2])
-            delta = delta + self.gains[None, :, None] * pin
+            g = self.gains[None, :, None]
+            delta[..., :2] += g * (ref[:, None, :2] - est[..., :2])
+            u_ref = np.stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])], -1)[:, None]
+            du = du + g * (u_ref - u)
         out = est + self.eps * delta
+        u_new = u + self.eps * du
+        out[..., 2] = np.arctan2(u_new[..., 1], u_new[..., 0])
         if ref_velocity is not None and self.feedforward:
             out = out + dt * np.broadcast_to(np.asarray(ref_velocity, float), (est.shape[0], 3))[:, None]
         out[..., 2] = wrap_angle(out[..., 2])

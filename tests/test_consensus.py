@@ -20,12 +20,16 @@ def test_pinned_consensus_reaches_reference_at_predicted_rate(graph, n, seed, fr
     errs = []
     for _ in range(60):
         est = cons.step(est, ref)
-        errs.append(np.linalg.norm(est - ref))
+        errs.append(np.linalg.norm(est[..., :2] - ref[:2]))
     assert cons.rate < 1
-    # the error never grows faster than the spectral bound, and it ends near zero
+    # positions follow the linear law exactly: never slower than the spectral bound
     for k in range(len(errs) - 1):
         assert errs[k + 1] <= cons.rate * errs[k] * (1 + 1e-9) + 1e-12
     assert errs[-1] <= errs[0] * cons.rate ** 59 * (1 + 1e-6) + 1e-12
+    # headings (mixed as unit vectors, read back as angles) reach the leader's too
+    for _ in range(600):
+        est = cons.step(est, ref)
+    assert np.abs(est[0, :, 2] - ref[2]).max() < 1e-3 + 2 * cons.rate ** 600
 
 
 def test_rate_is_tight_for_the_slowest_mode():
@@ -45,11 +49,14 @@ def test_average_consensus_preserves_mean_and_converges(graph, n, seed):
     est = np.zeros((1, n, 3))
     est[0, :, :2] = rng.uniform(-2, 2, (n, 2))
     est[0, :, 2] = rng.uniform(-1, 1, n)        # headings within (-pi, pi) without wrap
-    mean = est[0].mean(0)
+    mean = est[0, :, :2].mean(0)
+    lo, hi = est[0, :, 2].min(), est[0, :, 2].max()
     for _ in range(400):
         est = cons.step(est)
-        np.testing.assert_allclose(est[0].mean(0), mean, atol=1e-9)
-    np.testing.assert_allclose(est[0], np.broadcast_to(mean, (n, 3)), atol=1e-4)
+        np.testing.assert_allclose(est[0, :, :2].mean(0), mean, atol=1e-9)   # positions: exact mean
+    np.testing.assert_allclose(est[0, :, :2], np.broadcast_to(mean, (n, 2)), atol=1e-4)
+    assert np.ptp(est[0, :, 2]) < 1e-4                     # headings agree ...
+    assert lo - 1e-9 <= est[0, 0, 2] <= hi + 1e-9           # ... on a heading between the initial ones
 
 
 def test_headings_average_across_pi():
@@ -128,3 +135,14 @@ def test_intermittent_links_still_converge_and_full_mask_changes_nothing():
     np.testing.assert_allclose(est, 0.0, atol=1e-3)
     with pytest.raises(ValueError, match="links must have shape"):
         cons.step(est0, np.zeros(3), links=np.ones((4, 4)))
+
+
+def test_random_headings_on_a_ring_agree_with_the_leader():
+    """Wrapped-angle consensus got stuck in twisted states from such starts; the vector form does not."""
+    cons = Consensus.build(4, "ring", leaders=[0], eps=0.25)
+    rng = np.random.default_rng(0)
+    est = np.zeros((200, 4, 3))
+    est[..., 2] = rng.uniform(-np.pi, np.pi, (200, 4))
+    for _ in range(300):
+        est = cons.step(est, np.zeros(3))
+    assert np.abs(est[..., 2]).max() < 1e-3
