@@ -228,6 +228,21 @@ def main(argv=None) -> int:
         best = max(s, key=s.get)
         lines.append(f"- {robot}, random starts: success learned {s['learned']:.0%}, PD + potentials "
                      f"{s['pd_potential']:.0%}, ORCA {s['orca']:.0%}; best: **{best}**.")
+    lines += [
+        "- **ORCA wins** from the paper's start and from random starts on both robot models, under "
+        "sensing and actuation noise, over unreliable links and for every other shape, with no "
+        "training at all. PD + potentials is the weakest: symmetric crossings stall or collide.",
+        "- **The learned policy wins with a moving reference** (section d) — but only because these "
+        "baselines steer with v_pref = k_p e and feed no reference velocity forward, so they lag by "
+        "v / k_p = 0.1 m, exactly the success tolerance; a classical tracking law with feed-forward "
+        "would remove that lag. The learned policy, trained on a static formation, keeps its "
+        "error below 0.06 m on average.",
+        "- The learned policy is the most sensitive to sensing noise it never saw in training "
+        "(success falls to about half at sigma = 0.05 m, mostly by ending just outside 0.1 m), and "
+        "the per-shape policies trained for 300k transitions learn the 3-robot line, only partly "
+        "the 5-robot V, and not the 6-robot hexagon (every episode collides): more robots need "
+        "longer training or a better recipe.",
+    ]
     md += lines + [""]
     (out / "study.md").write_text("\n".join(md))
     print(out / "study.md")
