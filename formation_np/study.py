@@ -76,13 +76,33 @@ def table(rows: list[dict], cols: list[str]) -> str:
     return "\n".join(lines)
 
 
+def export_runs(full: Path, dst: Path) -> None:
+    """Keep what the study reads of the training runs in ``full``: each run's deployed policy
+    (``checkpoint.export_policy``) and, for the discount runs, the episode log."""
+    import shutil
+
+    from formation_np.checkpoint import export_policy
+    for name in SHAPES:
+        src = full / "shapes" / f"{name}_s0" / "best.npz"
+        if src.exists():
+            export_policy(src, dst / "shapes" / f"{name}.npz")
+    for g in GAMMAS:
+        d = full / "gamma" / f"gamma{g}_s0"
+        if (d / "best.npz").exists():
+            export_policy(d / "best.npz", dst / "gamma" / f"gamma{g}.npz")
+            shutil.copyfile(d / "episodes.csv", dst / "gamma" / f"gamma{g}_episodes.csv")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m formation_np.study", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="20 random starts instead of 100")
     ap.add_argument("--out", default="figures")
-    ap.add_argument("--runs", default="runs/study", help="where the study's training runs live")
-    ap.add_argument("--train", action="store_true", help="train the shape and discount runs that are missing")
+    ap.add_argument("--runs", default="figures/study_runs",
+                    help="the study's exported policies and logs (committed; --train remakes them)")
+    ap.add_argument("--train", action="store_true",
+                    help="train the shape and discount runs missing in runs/study (about 40 min on 2 cores) "
+                         "and export them into --runs")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
     import matplotlib.pyplot as plt
@@ -96,7 +116,8 @@ def main(argv=None) -> int:
     rng = lambda: np.random.default_rng(0)
     sc = paper_scenario()
     md = ["# Beyond the paper: learned vs classical controllers",
-          "", f"Written by `python -m formation_np.study{' --quick' if args.quick else ''}`. "
+          "", f"Written by `python -m formation_np.study{' --quick' if args.quick else ''}` from the shipped "
+          f"policies and the study's exported runs in `{runs}` (remade by `--train`). "
           f"Random starts: {k}, seed 0. Success: all robots within 0.1 m at 40 s, no pair below 0.4 m.", ""]
     summary = {}
 
@@ -168,13 +189,15 @@ def main(argv=None) -> int:
     shape_variants = {name: ["--scenario", str(SCENARIO_DIR / f"{name}.json")] for name in SHAPES}
     gamma_variants = {f"gamma{g}": ["--set", f"gamma={g}"] for g in GAMMAS}
     if args.train:
-        run_all("unicycle", [0], 600_000, args.jobs, runs / "gamma", gamma_variants)
-        run_all("unicycle", [0], 300_000, args.jobs, runs / "shapes", shape_variants)
+        full = Path("runs") / "study"
+        run_all("unicycle", [0], 600_000, args.jobs, full / "gamma", gamma_variants)
+        run_all("unicycle", [0], 300_000, args.jobs, full / "shapes", shape_variants)
+        export_runs(full, runs)
     rows = []
     fig, axes = plt.subplots(1, len(SHAPES), figsize=(5 * len(SHAPES), 5))
     for ax_i, name in enumerate(SHAPES):
         shape = load_scenario(SCENARIO_DIR / f"{name}.json")
-        ckpt = runs / "shapes" / f"{name}_s0" / "best.npz"
+        ckpt = runs / "shapes" / f"{name}.npz"
         learned_s = None
         if ckpt.exists():
             learned_s, cfg_s, _ = load_policy(ckpt)
@@ -203,14 +226,14 @@ def main(argv=None) -> int:
     # the discount question
     rows, curves = [], {}
     for g in GAMMAS:
-        d = runs / "gamma" / f"gamma{g}_s0"
-        if not (d / "best.npz").exists():
+        ckpt, log = runs / "gamma" / f"gamma{g}.npz", runs / "gamma" / f"gamma{g}_episodes.csv"
+        if not ckpt.exists():
             rows.append({"gamma": g, "note": "not trained (run with --train)"})
             continue
-        pol, cfg_g, _ = load_policy(d / "best.npz")
+        pol, cfg_g, _ = load_policy(ckpt)
         m = run(pol, sc, env_cfg, p, th)
         a = run(pol, sc, env_cfg)
-        curves[f"gamma = {g}"] = [[float(r["reward"]) for r in read_csv(d / "episodes.csv")]]
+        curves[f"gamma = {g}"] = [[float(r["reward"]) for r in read_csv(log)]]
         rows.append({"gamma": g, "paper: final error max": a["final_error_max"], "paper: min pair": a["min_pair_distance"],
                      **{f"random: {c}": m[c] for c in ("success_rate", "collision_rate", "final_error_mean")}})
     if curves:
