@@ -16,7 +16,6 @@ same S transitions train every agent), the reference draws one per agent; the FL
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from formation_np.config import EnvConfig, preset
 from formation_np.env import FormationEnv
+from formation_np.evaluate import print_report
 from formation_np.maddpg import MADDPG
 from formation_np.replay import ReplayBuffer
 
@@ -129,11 +129,7 @@ def main(argv=None) -> int:
         "repetitions": {"update": n_up, "env_b1": n_env},
         "blas_threads": get_threads(), "numpy": np.__version__, "python": platform.python_version(),
     }
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for k, v in out.items():
-            print(f"{k:>28}: {v}")
+    print_report(out, args.json)
     return 0
 
 

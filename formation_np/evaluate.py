@@ -110,6 +110,16 @@ def random_starts(rng: np.random.Generator, k: int, scenario: Scenario, config: 
 
 
 # ---- CLI --------------------------------------------------------------------------------------
+def print_report(d: dict, as_json: bool) -> None:
+    """One JSON object, or one 'key: value' line per entry (the CLIs' two output forms)."""
+    if as_json:
+        print(json.dumps(d))
+    else:
+        width = max(map(len, d)) + 2
+        for key, v in d.items():
+            print(f"{key:>{width}}: {v}")
+
+
 def shipped_checkpoint(robot: str) -> Path:
     """The policy shipped in the package for ``robot``."""
     return Path(__file__).parent / "weights" / f"{robot}.npz"
@@ -183,11 +193,7 @@ def main(argv=None) -> int:
     m = metrics(rollout(policy, scenario, env_cfg, steps, starts, headings))
     m.update(controller=args.controller, checkpoint=str(path) if args.controller == "learned" else None,
              robot=args.robot, scenario=args.scenario, steps=steps)
-    if args.json:
-        print(json.dumps(m))
-    else:
-        for key, v in m.items():
-            print(f"{key:>22}: {v}")
+    print_report(m, args.json)
     return 0
 
 

@@ -28,8 +28,11 @@ def make(sizes, K, hidden, output, seed, scale=1.0):
 def test_mlp_gradients_match_finite_differences(shape, hidden, output, seed, scale):
     K, B, sizes = shape
     net, rng = make(sizes, K, hidden, output, seed, scale)
-    x = rng.standard_normal((K, B, sizes[0]))
-    w = rng.standard_normal((K, B, sizes[-1]))       # loss = sum(w * y): a generic linear probe
+    check_against_fd(net, rng.standard_normal((K, B, sizes[0])), rng.standard_normal((K, B, sizes[-1])))
+
+
+def check_against_fd(net, x, w):
+    """Weights, biases and inputs of ``net`` against FD, on the generic linear probe sum(w * y)."""
     y, cache = net.forward(x)
     assume(min_abs_preactivation(net, cache) > 1e-4)
     dx = net.backward(cache, w)
@@ -42,14 +45,7 @@ def test_mlp_gradients_match_finite_differences(shape, hidden, output, seed, sca
 def test_each_activation_layer(B, width, seed):
     for act in ACTIVATIONS:
         net, rng = make((width, width), 1, "relu", act, seed)
-        x = rng.standard_normal((B, width))
-        w = rng.standard_normal((B, width))
-        y, cache = net.forward(x)
-        assume(min_abs_preactivation(net, cache) > 1e-4)
-        dx = net.backward(cache, w)
-        loss = lambda: float((w * net(x)).sum())
-        assert rel_error(net.grads, numerical_grad(loss, net.params)) < TOL
-        assert rel_error(dx, numerical_grad(loss, x)) < TOL
+        check_against_fd(net, rng.standard_normal((B, width)), rng.standard_normal((B, width)))
 
 
 @given(st.integers(2, 4), st.integers(1, 5), st.integers(0, 2**31))
