@@ -104,13 +104,6 @@ class MADDPG:
         """The parameters :meth:`policy` uses (what a shipped checkpoint keeps)."""
         return (self.targets["actors"] if self.config.deploy_target_actor else self.actors).params
 
-    def approx_mean(self, obs: np.ndarray) -> np.ndarray:
-        """Agent i's estimate of agent j's action (mean of mu^_i^j), (B, N, N-1, A) for
-        obs (B, N, O); entry [b, i, m] models agent ``others[i][m]``."""
-        x = obs[:, self.modelled].transpose(1, 0, 2).astype(self.approx.dtype)
-        m = np.tanh(self.approx(x)[..., :self.A])                        # (N(N-1), B, A)
-        return m.transpose(1, 0, 2).reshape(obs.shape[0], self.N, self.N - 1, self.A)
-
     # ---- one update -----------------------------------------------------------------------
     def update(self, batch: Batch) -> dict:
         """One update of every agent on ``batch`` (steps 1-5 of the module docstring).

@@ -174,7 +174,6 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
                     res.best = ev
                     if out is not None:
                         checkpoint.save(out / "best.npz", agent.arrays(), cfg, _meta(env, {"eval": ev, "seed": seed}))
-                    res.best_arrays = {k: v.copy() for k, v in agent.arrays().items()}
                 progress(f"  eval @ {transitions}: paper err {ev['paper_final_error_max']:.3f} m, "
                          f"min pair {ev['paper_min_pair']:.2f} m, random success "
                          f"{ev.get('random_success', float('nan')):.2f}"

@@ -146,3 +146,11 @@ def test_random_headings_on_a_ring_agree_with_the_leader():
     for _ in range(300):
         est = cons.step(est, np.zeros(3))
     assert np.abs(est[..., 2]).max() < 1e-3
+
+
+@given(st.floats(-10, 10), st.integers(0, 2**31))
+def test_rotate_equals_rotation_matrix(theta, seed):
+    from formation_np.consensus import rotate
+    v = np.random.default_rng(seed).standard_normal((3, 4, 2))
+    th = np.full((3, 4), theta)
+    np.testing.assert_allclose(rotate(v, th), np.einsum("bnij,bnj->bni", rotation(th), v), atol=1e-12)
