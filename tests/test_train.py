@@ -112,3 +112,14 @@ def test_blas_threads_can_be_set_and_read():
     blas.set_threads(before)
     with pytest.raises(ValueError, match="positive integer"):
         blas.set_threads(0)
+
+
+def test_bench_quick_json_reports_every_key():
+    p = run("formation_np.bench", "--quick", "--json")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    for key in ("update_ms_median", "update_ms_p10", "update_ms_p90", "update_ms_median_shipped", "obs_dim",
+                "hidden", "batch", "dtype", "env_step_us_b1", "env_agent_steps_per_s_b256", "train_env_steps_per_s"):
+        assert key in d, key
+    assert 0 < d["update_ms_p10"] <= d["update_ms_median"] <= d["update_ms_p90"]
+    assert d["obs_dim"] == 20 and d["batch"] == 256 and d["env_agent_steps_per_s_b256"] > 0
