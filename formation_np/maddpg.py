@@ -78,14 +78,16 @@ class MADDPG:
         self.updates = 0
 
     # ---- acting ---------------------------------------------------------------------------
-    def act(self, obs: np.ndarray, noise: float = 0.0, rng: np.random.Generator | None = None):
-        """Actions a_i = tanh(mu_i(o_i)) + N(0, noise^2), clipped to [-1, 1].
-
-        obs : (B, N, O) -> actions (B, N, A)
-        """
+    def _actions(self, net: MLP, obs: np.ndarray) -> np.ndarray:
+        """tanh(net(o_i)) for every agent: obs (B, N, O) -> (B, N, A)."""
         if obs.ndim != 3 or obs.shape[1:] != (self.N, self.O):
             raise ValueError(f"obs must have shape (B, {self.N}, {self.O}), got {obs.shape}")
-        a = np.tanh(self.actors(obs.transpose(1, 0, 2).astype(self.actors.dtype))).transpose(1, 0, 2)
+        return np.tanh(net(obs.transpose(1, 0, 2).astype(net.dtype))).transpose(1, 0, 2)
+
+    def act(self, obs: np.ndarray, noise: float = 0.0, rng: np.random.Generator | None = None):
+        """Actions a_i = tanh(mu_i(o_i)) + N(0, noise^2), clipped to [-1, 1] (the live actors,
+        for exploring). obs : (B, N, O) -> actions (B, N, A)."""
+        a = self._actions(self.actors, obs)
         if noise > 0:
             if rng is None:
                 raise ValueError("exploration noise needs an rng")
@@ -95,14 +97,8 @@ class MADDPG:
     def policy(self, obs: np.ndarray) -> np.ndarray:
         """The deployed, noise-free policy (B, N, O) -> (B, N, A): the target actors if
         ``config.deploy_target_actor`` (their Polyak average), else the live actors."""
-        if not self.config.deploy_target_actor:
-            return self.act(obs)
-        x = obs.transpose(1, 0, 2).astype(self.actors.dtype)
-        return np.tanh(self.targets["actors"](x)).transpose(1, 0, 2).astype(np.float64)
-
-    def deployed_actor_params(self) -> np.ndarray:
-        """The parameters :meth:`policy` uses (what a shipped checkpoint keeps)."""
-        return (self.targets["actors"] if self.config.deploy_target_actor else self.actors).params
+        net = self.targets["actors"] if self.config.deploy_target_actor else self.actors
+        return self._actions(net, obs).astype(np.float64)
 
     # ---- one update -----------------------------------------------------------------------
     def update(self, batch: Batch) -> dict:
