@@ -23,7 +23,8 @@ import numpy as np
 from formation_np import book, plots
 from formation_np.config import PRESETS, TrainConfig
 from formation_np.evaluate import EVAL_SECONDS, load_policy, metrics, random_starts, rollout, shipped_checkpoint
-from formation_np.reproduce import read_rewards, shipped_log
+from formation_np.reproduce import shipped_log
+from formation_np.train import episode_rewards
 from formation_np.scenario import paper_scenario
 
 keys = ("actor_lr", "critic_lr", "batch_size", "gamma", "n_envs", "updates_per_step", "total_transitions")
@@ -51,7 +52,7 @@ print(book.save(plots.trajectories(ro), "09_trajectories.png"))
 # ## Fig. 2: the learning curve of the shipped run
 
 # %%
-rewards = read_rewards(shipped_log("unicycle"))
+rewards = episode_rewards(shipped_log("unicycle"))
 print(book.save(plots.learning_curve({"unicycle preset": [rewards]}, window=200), "09_learning_curve.png"))
 
 # %% [markdown]

@@ -12,7 +12,6 @@ error |mu^_i^j - mu_j|, and writes a JSON summary. Runs already finished in ``--
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import subprocess
@@ -22,12 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_np.train import episode_rewards, read_log
+
 VARIANTS = {"estimated": [], "true": ["--no-estimation"]}
-
-
-def read_csv(path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants=None) -> None:
@@ -74,7 +70,7 @@ def summarise(out: Path, seeds) -> dict:
         runs = []
         for seed in seeds:
             d = out / f"{name}_s{seed}"
-            evals = read_csv(d / "evals.csv")
+            evals = read_log(d / "evals.csv")
             first = next((e for e in evals if float(e["paper_strict"]) == 1.0), None)
             runs.append({
                 "seed": seed,
@@ -98,8 +94,8 @@ def figure(out: Path, seeds, window: int = 200):
         curves, evals = [], []
         for seed in seeds:
             d = out / f"{name}_s{seed}"
-            curves.append(plots.moving_average([float(r["reward"]) for r in read_csv(d / "episodes.csv")], window))
-            evals.append(read_csv(d / "evals.csv"))
+            curves.append(plots.moving_average(episode_rewards(d / "episodes.csv"), window))
+            evals.append(read_log(d / "evals.csv"))
         n = min(len(c) for c in curves)
         y = np.array([c[:n] for c in curves])
         axes[0].plot(y.mean(0), color=color, label=f"{name} policies ({len(seeds)} seeds)")

@@ -84,10 +84,10 @@ def train_throughput(transitions: int, seed: int = 0) -> float:
     train(cfg.replace(total_transitions=cfg.warmup), seed=seed, progress=lambda s: None)
     warm = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = train(cfg, seed=seed, progress=lambda s: None)
+    train(cfg, seed=seed, progress=lambda s: None)
     total = time.perf_counter() - t0
     # subtract the warm-up phase (random actions, no updates), timed separately
-    return transitions / max(total - warm, 1e-9) if res else float("nan")
+    return transitions / max(total - warm, 1e-9)
 
 
 def main(argv=None) -> int:

@@ -99,6 +99,7 @@ class FormationEnv:
         self.theta = np.zeros((B, N))      # headings, rad
         self.est = np.zeros((B, N, 3))     # reference estimates s^r_i
         self.ref = np.zeros((B, 3))        # the reference s^r itself
+        self.p_des = np.zeros((B, N, 2))   # desired positions, Eq. (15), kept in step with est
         self.t = np.zeros(B, dtype=int)    # steps taken in the current episode
         self.link_rng = np.random.default_rng(self.config.link_seed)
         edges = np.array(graph_edges(self.scenario.graph, N), int).reshape(-1, 2)
@@ -167,6 +168,7 @@ class FormationEnv:
             self.est[idx] = np.concatenate([p, theta[..., None]], -1)
             if self.consensus.pinned:
                 self.est[idx[:, None], np.flatnonzero(self.consensus.gains)] = sc.reference
+        self.p_des = desired_positions(self.est, sc.offsets)      # a new array: old ones stay valid
         self.prev_nearest[idx] = pair_distances(self.p[idx]).min(-1)
 
     # ---- step -----------------------------------------------------------------------------
@@ -211,7 +213,8 @@ class FormationEnv:
         self.ref[:, 2] = wrap_angle(self.ref[:, 2])
         nearest = pair_distances(self.p).min(-1)
         collided = self._collided(nearest)
-        err = desired_positions(self.est, sc.offsets) - self.p
+        self.p_des = desired_positions(self.est, sc.offsets)
+        err = self.p_des - self.p
         reward = np.where(collided, cfg.collision_reward, -(np.abs(err[..., 0]) + np.abs(err[..., 1])))
         self.prev_nearest = nearest
         self.t += 1
@@ -243,8 +246,9 @@ class FormationEnv:
 
     # ---- observations ---------------------------------------------------------------------
     def desired(self) -> np.ndarray:
-        """Desired positions p^d (B, N, 2) from each robot's reference estimate, Eq. (15)."""
-        return desired_positions(self.est, self.scenario.offsets)
+        """Desired positions p^d (B, N, 2) from each robot's reference estimate, Eq. (15),
+        computed once whenever the estimates change (read-only: it is replaced, never mutated)."""
+        return self.p_des
 
     def observe(self) -> np.ndarray:
         """Observations (B, N, O) of the current state; see the table in the module docstring."""

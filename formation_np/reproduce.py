@@ -16,7 +16,6 @@ unicycle policy from scratch (minutes) into ``runs/reproduce`` and draws from th
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
@@ -27,12 +26,6 @@ FIGURES = [str(k) for k in range(1, 11)] + ["gif", "all"]
 
 def shipped_log(robot: str = "unicycle") -> Path:
     return Path(__file__).parent / "weights" / f"{robot}_episodes.csv"
-
-
-def read_rewards(path) -> np.ndarray:
-    """Episode rewards (one per row) of an ``episodes.csv`` training log."""
-    with open(path, newline="") as f:
-        return np.array([float(row["reward"]) for row in csv.DictReader(f)])
 
 
 def closest_approach_step(ro) -> int:
@@ -64,6 +57,7 @@ def main(argv=None) -> int:
     from formation_np import plots
     from formation_np.evaluate import EVAL_SECONDS, load_policy, rollout, shipped_checkpoint
     from formation_np.scenario import paper_scenario
+    from formation_np.train import episode_rewards
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,7 +91,7 @@ def main(argv=None) -> int:
             save(plots.formation_diagram(scenario.offsets, scenario.reference, scenario.initial_positions, sd),
                  "fig1_formation.png")
         elif f == "2":
-            save(plots.learning_curve({"MADDPG + policy estimation": [read_rewards(log)]}, args.window),
+            save(plots.learning_curve({"MADDPG + policy estimation": [episode_rewards(log)]}, args.window),
                  "fig2_learning_curve.png")
         elif f in ("3", "4", "5", "6"):
             q = {"3": "x", "4": "y", "5": "vx", "6": "vy"}[f]

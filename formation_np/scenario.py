@@ -69,8 +69,9 @@ class Scenario:
         vel = np.asarray(self.reference_velocity, float)
         if vel.shape != (3,):
             raise ValueError(f"reference_velocity must be [vx, vy, omega], got shape {vel.shape}")
-        for name, x in (("initial_positions", p), ("offsets", f), ("initial_headings", h),
-                        ("reference", ref), ("reference_velocity", vel)):
+        arrays = {"initial_positions": p, "offsets": f, "initial_headings": h, "reference": ref,
+                  "reference_velocity": vel}
+        for name, x in arrays.items():
             if not np.all(np.isfinite(x)):
                 raise ValueError(f"{name} must be finite numbers")
         if not (np.isfinite(self.safe_distance) and self.safe_distance > 0):
@@ -78,8 +79,7 @@ class Scenario:
         if not (np.isfinite(self.v_max) and self.v_max > 0):
             raise ValueError(f"v_max must be a positive speed in m/s, got {self.v_max}")
         graph_edges(self.graph, len(p))   # validates
-        for name, x in (("initial_positions", p), ("offsets", f), ("initial_headings", h),
-                        ("reference", ref), ("reference_velocity", vel)):
+        for name, x in arrays.items():
             object.__setattr__(self, name, x)
 
     @property

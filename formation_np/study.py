@@ -108,7 +108,8 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
 
     from formation_np import plots
-    from formation_np.ablation import read_csv, run_all
+    from formation_np.ablation import run_all
+    from formation_np.train import episode_rewards
 
     out, runs = Path(args.out), Path(args.runs)
     out.mkdir(parents=True, exist_ok=True)
@@ -233,7 +234,7 @@ def main(argv=None) -> int:
         pol, cfg_g, _ = load_policy(ckpt)
         m = run(pol, sc, env_cfg, p, th)
         a = run(pol, sc, env_cfg)
-        curves[f"gamma = {g}"] = [[float(r["reward"]) for r in read_csv(log)]]
+        curves[f"gamma = {g}"] = [episode_rewards(log)]
         rows.append({"gamma": g, "paper: final error max": a["final_error_max"], "paper: min pair": a["min_pair_distance"],
                      **{f"random: {c}": m[c] for c in ("success_rate", "collision_rate", "final_error_mean")}})
     if curves:

@@ -51,6 +51,17 @@ class TrainResult:
     first_success: dict | None = None
 
 
+def read_log(path) -> list[dict]:
+    """Rows of a training log (``episodes.csv`` or ``evals.csv``) as dicts of strings."""
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def episode_rewards(path) -> np.ndarray:
+    """The episode rewards of an ``episodes.csv`` (the learning curve of Fig. 2)."""
+    return np.array([float(row["reward"]) for row in read_log(path)])
+
+
 def evaluate_agent(agent: MADDPG, scenario: Scenario, cfg: TrainConfig, n_random: int) -> dict:
     """Deterministic 40 s rollouts from the paper start and ``n_random`` fixed random starts."""
     env_cfg = cfg.env
