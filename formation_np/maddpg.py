@@ -61,6 +61,7 @@ class MADDPG:
         self.critics = MLP((N * (O + A), *H, 1), N, rng=rng, dtype=dt)
         self.approx = MLP((O, *H, 2 * A), N * (N - 1), rng=rng, dtype=dt)
         self.targets = {name: getattr(self, name).copy() for name in NETWORKS}
+        self._scratch = {name: np.empty_like(self.targets[name].params) for name in NETWORKS}
         self.opts = {"actors": Adam(self.actors.params, cfg.actor_lr),
                      "critics": Adam(self.critics.params, cfg.critic_lr),
                      "approx": Adam(self.approx.params, cfg.approx_lr)}
@@ -122,7 +123,8 @@ class MADDPG:
             est = np.tanh(self._approx_out[..., :self.A])
             out["approx_error"] = float(np.abs(est - a_new[self.modelled]).mean())
         for name in NETWORKS:                                             # 5. targets
-            soft_update(self.targets[name].params, getattr(self, name).params, self.config.tau)
+            soft_update(self.targets[name].params, getattr(self, name).params, self.config.tau,
+                        self._scratch[name])
         self.updates += 1
         return out
 

@@ -48,6 +48,18 @@ def activation_grad(name: str, h: np.ndarray, dh: np.ndarray, inplace: bool = Fa
     return dh
 
 
+def _times_transpose(dz: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """dz @ W^T for stacks: dz (K, B, out), W (K, in, out) -> (K, B, in).
+
+    Two measured shortcuts, same numbers: a one-column layer (a critic's output) is an outer
+    product, 10x faster by broadcasting than as a GEMM with inner size 1; otherwise OpenBLAS runs
+    1.2-2x faster on a contiguous copy of W^T than on the transposed view, copy included.
+    """
+    if W.shape[2] == 1:
+        return dz * W.swapaxes(1, 2)
+    return dz @ np.ascontiguousarray(W.swapaxes(1, 2))
+
+
 def _check_activation(name: str, param: str) -> None:
     if name not in ACTIVATIONS:
         raise ValueError(f"{param} must be one of {ACTIVATIONS}, got {name!r}")
@@ -206,7 +218,7 @@ class MLP:
                     np.matmul(ones, dz, out=self.dbiases[l])
             if l == 0 and not input_grad:
                 return None
-            dh = dz @ self.weights[l].swapaxes(1, 2)
+            dh = _times_transpose(dz, self.weights[l])
         return dh[0] if squeeze else dh
 
     def zero_grad(self) -> None:

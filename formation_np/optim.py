@@ -48,24 +48,27 @@ class Adam:
         Computed in the form of Kingma & Ba's Sec. 2 (last paragraph), which equals Algorithm 1
         exactly: with lr_t = lr sqrt(1 - b2^t) / (1 - b1^t) and eps_t = eps sqrt(1 - b2^t),
         lr m^ / (sqrt(v^) + eps) = lr_t m / (sqrt(v) + eps_t); in place, with no temporaries
-        beyond one buffer.
+        beyond one buffer. The moments are updated as m += (1 - b1)(g - m), the same average
+        in one pass fewer.
         """
         _check_same(grad, self.params, "grad", "params")
         self.t += 1
-        buf = self._buf
-        np.multiply(grad, 1 - self.b1, out=buf)
-        self.m *= self.b1
-        self.m += buf
+        buf, m, v = self._buf, self.m, self.v
+        # scalars of the parameters' own dtype: a float64 scalar would push float32 arrays
+        # through NumPy's slow casting loop (measured 5x slower per pass)
+        f = self.params.dtype.type
+        np.subtract(grad, m, out=buf)
+        buf *= f(1 - self.b1)
+        m += buf
         np.multiply(grad, grad, out=buf)
-        buf *= 1 - self.b2
-        self.v *= self.b2
-        self.v += buf
-        c2 = np.sqrt(1 - self.b2 ** self.t)
-        lr_t = self.lr * c2 / (1 - self.b1 ** self.t)
-        np.sqrt(self.v, out=buf)
-        buf += self.eps * c2
-        np.divide(self.m, buf, out=buf)
-        buf *= lr_t
+        buf -= v
+        buf *= f(1 - self.b2)
+        v += buf
+        c2 = float(np.sqrt(1 - self.b2 ** self.t))
+        np.sqrt(v, out=buf)
+        buf += f(self.eps * c2)
+        np.divide(m, buf, out=buf)
+        buf *= f(self.lr * c2 / (1 - self.b1 ** self.t))
         self.params -= buf
 
     def state(self) -> dict:
@@ -104,12 +107,18 @@ def clip_grad_norm(grads: np.ndarray, max_norm: float) -> np.ndarray:
     return norms
 
 
-def soft_update(target: np.ndarray, source: np.ndarray, tau: float) -> None:
+def soft_update(target: np.ndarray, source: np.ndarray, tau: float,
+                buf: np.ndarray | None = None) -> None:
     """Polyak averaging ``target <- tau * source + (1 - tau) * target``, in place.
 
-    tau = 0 leaves the target unchanged, tau = 1 copies the source.
+    tau = 0 leaves the target unchanged, tau = 1 copies the source. ``buf``, an optional scratch
+    array of the same shape, saves the temporary (the learner calls this every update).
     """
     if not 0.0 <= tau <= 1.0:
         raise ValueError(f"tau must lie in [0, 1], got {tau}")
     _check_same(target, source, "target", "source")
-    target += tau * (source - target)
+    if buf is not None:
+        _check_same(buf, target, "buf", "target")
+    buf = np.subtract(source, target, out=buf)
+    buf *= target.dtype.type(tau)
+    target += buf
