@@ -47,10 +47,21 @@ def gaussian_log_prob(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray) -> n
 
 def gaussian_log_prob_grads(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray):
     """Gradients of :func:`gaussian_log_prob` w.r.t. ``mean`` and ``log_std`` (each ``a.shape``)."""
+    return gaussian_log_prob_and_grads(a, mean, log_std)[1:]
+
+
+def gaussian_log_prob_and_grads(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray):
+    """:func:`gaussian_log_prob` and its two gradients at once, sharing z (what a learner needs
+    every update). Returns ``(log_p a.shape[:-1], d/d mean a.shape, d/d log_std a.shape)``."""
     _check(a, mean, log_std)
     inv_std = np.exp(-log_std)
-    z = (a - mean) * inv_std
-    return z * inv_std, z * z - 1.0
+    z = a - mean
+    z *= inv_std
+    z2 = z * z
+    log_p = -0.5 * z2.sum(-1) - log_std.sum(-1) - a.shape[-1] * _HALF_LOG_2PI
+    z *= inv_std
+    z2 -= 1.0
+    return log_p, z, z2
 
 
 def gaussian_entropy(log_std: np.ndarray) -> np.ndarray:

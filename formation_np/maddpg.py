@@ -25,8 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 from formation_np.config import TrainConfig
-from formation_np.distributions import (clamp_log_std, gaussian_entropy, gaussian_log_prob,
-                                        gaussian_log_prob_grads)
+from formation_np.distributions import (clamp_log_std, gaussian_entropy,
+                                        gaussian_log_prob_and_grads)
 from formation_np.nn import MLP, mse
 from formation_np.optim import Adam, clip_grad_norm, soft_update
 from formation_np.replay import Batch
@@ -76,6 +76,8 @@ class MADDPG:
             for m, j in enumerate(others[i]):
                 slot[i, j] = N + i * (N - 1) + m if cfg.policy_estimation else j
         self.slot = slot
+        # critic i's input columns that hold its own action a_i (for dQ_i/da_i, Eq. 10)
+        self._own_action_cols = N * O + A * np.arange(N)[:, None] + np.arange(A)
         self.updates = 0
 
     # ---- acting ---------------------------------------------------------------------------
@@ -120,8 +122,8 @@ class MADDPG:
         out["actor"], a_new = self.actor_loss(obs, act)                   # 4. Eq. (10)
         self._step("actors", out["actor"])
         if self.config.policy_estimation:
-            est = np.tanh(self._approx_out[..., :self.A])
-            out["approx_error"] = float(np.abs(est - a_new[self.modelled]).mean())
+            err = np.abs(self._approx_mean - a_new[self.modelled])
+            out["approx_error"] = float(err.sum()) / err.size
         for name in NETWORKS:                                             # 5. targets
             soft_update(self.targets[name].params, getattr(self, name).params, self.config.tau,
                         self._scratch[name])
@@ -139,11 +141,15 @@ class MADDPG:
         return obs, act, rew, next_obs, done
 
     def _critic_input(self, obs: np.ndarray, acts: np.ndarray) -> np.ndarray:
-        """[o_1 .. o_N, a_1 .. a_N] for each critic: obs (S, N, O) shared, acts (N, S, N, A)
-        critic i's own view of the actions -> (N, S, D)."""
+        """[o_1 .. o_N, a_1 .. a_N] for each critic: obs (S, N, O) shared by all; acts either
+        (S, N, A), the same actions for every critic, or (N, S, N, A), critic i's own view of
+        them -> (N, S, D)."""
         N, S = self.N, obs.shape[0]
-        s = np.broadcast_to(obs.reshape(S, -1), (N, S, obs.shape[1] * obs.shape[2]))
-        return np.concatenate([s, acts.reshape(N, S, -1)], 2)
+        NO = N * self.O
+        x = np.empty((N, S, NO + N * self.A), obs.dtype)
+        x[..., :NO] = obs.reshape(S, NO)
+        x[..., NO:].reshape(N, S, N, self.A)[...] = acts
+        return x
 
     def approx_loss(self, obs: np.ndarray, act: np.ndarray) -> float:
         """Eq. (12) summed over the N(N-1) approximators; leaves its gradient in ``approx.grads``.
@@ -153,14 +159,16 @@ class MADDPG:
         xo = obs[:, self.modelled].transpose(1, 0, 2)                     # (N(N-1), S, O)
         target = act[:, self.modelled].transpose(1, 0, 2)                 # (N(N-1), S, A)
         o, cache = self.approx.forward(xo)
-        self._approx_out = o
         S = o.shape[1]
-        mean = np.tanh(o[..., :A])
+        self._approx_mean = mean = np.tanh(o[..., :A])
         log_std, mask = clamp_log_std(o[..., A:])
-        loss = -(gaussian_log_prob(target, mean, log_std) + lam * gaussian_entropy(log_std)).mean(1).sum()
-        dmean, dls = gaussian_log_prob_grads(target, mean, log_std)
-        dout = np.concatenate([-dmean * (1.0 - mean * mean), -(dls + lam) * mask], -1) / S
-        self.approx.backward(cache, dout.astype(o.dtype, copy=False), input_grad=False)
+        log_p, dmean, dls = gaussian_log_prob_and_grads(target, mean, log_std)
+        # the entropy's gradient w.r.t. log_std is 1 (distributions.gaussian_entropy)
+        loss = -(log_p.sum() + lam * gaussian_entropy(log_std).sum()) / S
+        dout = np.empty_like(o)
+        np.multiply(dmean, (mean * mean - 1.0) / S, out=dout[..., :A])    # through tanh, negated
+        np.multiply(dls + lam, mask * (-1.0 / S), out=dout[..., A:])      # through the clamp
+        self.approx.backward(cache, dout, input_grad=False)
         return float(loss)
 
     def critic_target(self, next_obs: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
@@ -181,17 +189,16 @@ class MADDPG:
         d = done.T[..., None]
         y = r + cfg.gamma * (1.0 - d) * q2
         if cfg.absorbing_collision:
-            y = y + d * (cfg.gamma / (1.0 - cfg.gamma)) * r
+            y += d * (cfg.gamma / (1.0 - cfg.gamma)) * r
         return y
 
     def critic_loss(self, obs: np.ndarray, act: np.ndarray, y: np.ndarray):
         """Eq. (11), summed over the N critics; leaves its gradient in ``critics.grads``.
         Returns (loss, mean Q)."""
-        N, S = self.N, obs.shape[0]
-        q, cache = self.critics.forward(self._critic_input(obs, np.broadcast_to(act, (N, *act.shape))))
+        q, cache = self.critics.forward(self._critic_input(obs, act))
         loss, dq = mse(q, y)
         self.critics.backward(cache, dq, input_grad=False)
-        return loss, float(q.mean())
+        return loss, float(q.sum()) / q.size
 
     def actor_loss(self, obs: np.ndarray, act: np.ndarray):
         """Eq. (10) as a loss: sum_i -mean_S Q_i(s, a_1, .., tanh(u_i), .., a_N) + reg mean u_i^2,
@@ -202,14 +209,17 @@ class MADDPG:
         S = obs.shape[0]
         u, cache_a = self.actors.forward(obs.transpose(1, 0, 2))           # (N, S, A)
         a_new = np.tanh(u)
-        acts = np.array(np.broadcast_to(act, (N, S, N, A)))                # critic i's actions
-        own = (np.arange(N), slice(None), np.arange(N))                    # its own slot a_i
-        acts[own] = a_new
-        qa, cache_q = self.critics.forward(self._critic_input(obs, acts))
-        loss = float(-qa.mean(axis=(1, 2)).sum() + cfg.action_reg * (u * u).mean(axis=(1, 2)).sum())
-        dx = self.critics.backward(cache_q, np.full_like(qa, -1.0 / S), param_grads=False)
-        da = dx[..., N * O:].reshape(N, S, N, A)[own]                       # dLoss/da_i (N, S, A)
-        du = da * (1.0 - a_new * a_new) + (2.0 * cfg.action_reg / (S * A)) * u
+        x = self._critic_input(obs, act)
+        own = np.arange(N)
+        x[..., N * O:].reshape(N, S, N, A)[own, :, own] = a_new            # critic i's a_i slot
+        qa, cache_q = self.critics.forward(x)
+        reg = cfg.action_reg / (S * A)
+        loss = float(-qa.sum() / S + reg * np.vdot(u, u))
+        # dLoss/da_i: only the A input columns of a_i in critic i
+        da = self.critics.backward(cache_q, np.full_like(qa, -1.0 / S), param_grads=False,
+                                   input_grad=self._own_action_cols)
+        du = da * (1.0 - a_new * a_new)
+        du += (2.0 * reg) * u
         self.actors.backward(cache_a, du, input_grad=False)
         return loss, a_new
 

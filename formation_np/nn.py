@@ -192,7 +192,9 @@ class MLP:
         dy : (K, B, out) array, or (B, out) when K == 1
         param_grads : if False, skip the weight and bias gradients (used when only the input
             gradient is wanted, e.g. dQ/da of the actor update, Eq. (10))
-        input_grad : if False, skip the last matmul and return None (an actor's input is data)
+        input_grad : if False, skip the last matmul and return None (an actor's input is data);
+            an integer array (K, m) asks only for the input columns ``input_grad[k]`` of network
+            k, returned as (K, B, m) (a critic's dQ/da_i needs 2 of its 56 columns)
         accumulate : add to ``self.grads`` instead of overwriting it
 
         Returns
@@ -203,6 +205,14 @@ class MLP:
         dh = self._check_input(dy, "dy", self.sizes[-1])
         if dh.shape[1] != cache[0].shape[1]:
             raise ValueError(f"dy has batch size {dh.shape[1]}, the cache {cache[0].shape[1]}")
+        cols = None
+        if isinstance(input_grad, np.ndarray):
+            cols = input_grad
+            if cols.dtype.kind not in "iu" or cols.ndim != 2 or cols.shape[0] != self.K:
+                raise ValueError(f"input_grad as columns must be an integer array (K={self.K}, m), "
+                                 f"got {cols.dtype} {cols.shape}")
+            if cols.size and not (0 <= cols.min() and cols.max() < self.sizes[0]):
+                raise ValueError(f"input_grad columns must lie in [0, {self.sizes[0]})")
         last = len(self.weights) - 1
         # the bias gradient sum_B dz as a matmul with ones: BLAS beats a strided reduction 4x
         ones = np.ones((1, dh.shape[1]), dh.dtype)
@@ -216,6 +226,10 @@ class MLP:
                 else:
                     np.matmul(cache[l].swapaxes(1, 2), dz, out=self.dweights[l])
                     np.matmul(ones, dz, out=self.dbiases[l])
+            if l == 0 and cols is not None:
+                # only the wanted rows of W_0 (K, m, out) enter the last product
+                dh = _times_transpose(dz, np.take_along_axis(self.weights[0], cols[:, :, None], 1))
+                break
             if l == 0 and not input_grad:
                 return None
             dh = _times_transpose(dz, self.weights[l])

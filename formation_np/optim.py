@@ -37,50 +37,61 @@ class Adam:
         if not eps > 0:
             raise ValueError(f"eps must be > 0, got {eps}")
         self.params, self.lr, self.b1, self.b2, self.eps = params, float(lr), b1, b2, eps
-        self.m = np.zeros_like(params)
-        self.v = np.zeros_like(params)
+        # the moments are kept as M = m / (1 - b1) and V = v / (1 - b2): see step()
+        self._M = np.zeros_like(params)
+        self._V = np.zeros_like(params)
         self._buf = np.zeros_like(params)
         self.t = 0
 
     def step(self, grad: np.ndarray) -> None:
-        """One Adam step along ``grad`` (same shape as ``params``).
+        """One Adam step along ``grad`` (same shape as ``params``), in place.
 
-        Computed in the form of Kingma & Ba's Sec. 2 (last paragraph), which equals Algorithm 1
-        exactly: with lr_t = lr sqrt(1 - b2^t) / (1 - b1^t) and eps_t = eps sqrt(1 - b2^t),
-        lr m^ / (sqrt(v^) + eps) = lr_t m / (sqrt(v) + eps_t); in place, with no temporaries
-        beyond one buffer. The moments are updated as m += (1 - b1)(g - m), the same average
-        in one pass fewer.
+        Algorithm 1 rearranged so that each step is 10 passes over the parameters instead of 16:
+        with M = m / (1 - b1) and V = v / (1 - b2) the averages lose their (1 - b) factors,
+        M_t = b1 M + g and V_t = b2 V + g^2, and with c = sqrt((1 - b2^t) / (1 - b2))
+
+            lr m^ / (sqrt(v^) + eps) = lr_t M / (sqrt(V) + eps c),  lr_t = lr (1 - b1) c / (1 - b1^t),
+
+        exactly (Kingma & Ba, Sec. 2, last paragraph, do the same for the bias corrections).
         """
         _check_same(grad, self.params, "grad", "params")
         self.t += 1
-        buf, m, v = self._buf, self.m, self.v
+        buf, M, V = self._buf, self._M, self._V
         # scalars of the parameters' own dtype: a float64 scalar would push float32 arrays
         # through NumPy's slow casting loop (measured 5x slower per pass)
         f = self.params.dtype.type
-        np.subtract(grad, m, out=buf)
-        buf *= f(1 - self.b1)
-        m += buf
+        M *= f(self.b1)
+        M += grad
         np.multiply(grad, grad, out=buf)
-        buf -= v
-        buf *= f(1 - self.b2)
-        v += buf
-        c2 = float(np.sqrt(1 - self.b2 ** self.t))
-        np.sqrt(v, out=buf)
-        buf += f(self.eps * c2)
-        np.divide(m, buf, out=buf)
-        buf *= f(self.lr * c2 / (1 - self.b1 ** self.t))
+        V *= f(self.b2)
+        V += buf
+        c = np.sqrt((1 - self.b2 ** self.t) / (1 - self.b2))
+        np.sqrt(V, out=buf)
+        buf += f(self.eps * c)
+        np.divide(M, buf, out=buf)
+        buf *= f(self.lr * (1 - self.b1) * c / (1 - self.b1 ** self.t))
         self.params -= buf
 
+    @property
+    def m(self) -> np.ndarray:
+        """The first moment m_t of Algorithm 1 (a new array)."""
+        return self._M * (1 - self.b1)
+
+    @property
+    def v(self) -> np.ndarray:
+        """The second moment v_t of Algorithm 1 (a new array)."""
+        return self._V * (1 - self.b2)
+
     def state(self) -> dict:
-        """Arrays that resume the optimiser exactly (for checkpoints)."""
+        """Arrays that resume the optimiser exactly (for checkpoints): m, v of Algorithm 1, t."""
         return {"m": self.m, "v": self.v, "t": np.array(self.t)}
 
     def load_state(self, state: dict) -> None:
         """Restore the arrays written by :meth:`state`."""
-        _check_same(state["m"], self.m, "checkpoint Adam m", "params")
-        _check_same(state["v"], self.v, "checkpoint Adam v", "params")
-        self.m[...] = state["m"]
-        self.v[...] = state["v"]
+        _check_same(state["m"], self._M, "checkpoint Adam m", "params")
+        _check_same(state["v"], self._V, "checkpoint Adam v", "params")
+        np.divide(state["m"], 1 - self.b1, out=self._M)
+        np.divide(state["v"], 1 - self.b2, out=self._V)
         self.t = int(state["t"])
 
 
@@ -100,7 +111,8 @@ def clip_grad_norm(grads: np.ndarray, max_norm: float) -> np.ndarray:
         raise ValueError(f"max_norm must be > 0, got {max_norm}")
     if grads.ndim != 2:
         raise ValueError(f"grads must have shape (K, P), got {grads.shape}")
-    norms = np.sqrt(np.einsum("kp,kp->k", grads, grads))
+    # row-wise dot products as one batched matmul (BLAS): 2x faster than einsum here
+    norms = np.sqrt((grads[:, None, :] @ grads[:, :, None]).reshape(-1))
     if np.isfinite(max_norm):
         scale = np.minimum(1.0, max_norm / np.maximum(norms, 1e-12))
         grads *= scale[:, None].astype(grads.dtype)

@@ -152,3 +152,19 @@ def test_bad_constructor_arguments():
         MLP((3, 2), rng=rng)(np.ones((2, 3), int))
     with pytest.raises(ValueError, match="pred"):
         mse(np.ones((2, 1)), np.ones((3, 1)))
+
+
+def test_backward_selected_input_columns_equal_the_full_gradient():
+    rng = np.random.default_rng(3)
+    net = MLP((7, 5, 2), K=3, hidden="tanh", rng=rng)
+    x = rng.standard_normal((3, 4, 7))
+    y, cache = net.forward(x)
+    dy = rng.standard_normal(y.shape)
+    full = net.backward(cache, dy, param_grads=False)
+    cols = np.array([[0, 6], [2, 3], [5, 1]])
+    part = net.backward(cache, dy, param_grads=False, input_grad=cols)
+    np.testing.assert_allclose(part, np.take_along_axis(full, cols[:, None, :], 2), rtol=1e-12)
+    with pytest.raises(ValueError, match="input_grad"):
+        net.backward(cache, dy, input_grad=np.array([[0, 7], [0, 1], [0, 1]]))
+    with pytest.raises(ValueError, match="input_grad"):
+        net.backward(cache, dy, input_grad=np.zeros((2, 2), int))

@@ -19,6 +19,8 @@ def test_adam_matches_algorithm_1_on_hand_chosen_numbers():
         v = b2 * v + (1 - b2) * g * g
         ref = ref - lr * (m / (1 - b1 ** t)) / (np.sqrt(v / (1 - b2 ** t)) + eps)
         np.testing.assert_allclose(theta, ref, rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(opt.m, m, rtol=1e-14)       # the moments of Algorithm 1
+        np.testing.assert_allclose(opt.v, v, rtol=1e-14)
     # a number worked by hand: step 1 of the first coordinate is exactly -lr * sign(g) up to eps
     assert opt.t == 3
 
