@@ -13,7 +13,7 @@ and their gradients::
 
 The raw log-std output of a network is clamped to ``[LOG_STD_MIN, LOG_STD_MAX]`` so that a
 perfectly predictable action cannot drive the density to infinity; the clamp passes no gradient
-outside the range. Shapes: the last axis is the action axis (A); leading axes are free.
+outside the range. Shapes: the action axis (A) is the last one unless ``axis`` says otherwise; the others are free.
 """
 from __future__ import annotations
 
@@ -38,11 +38,12 @@ def _check(a, mean, log_std):
                          f"{log_std.shape}")
 
 
-def gaussian_log_prob(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray) -> np.ndarray:
-    """log N(a; mean, exp(log_std)^2), summed over the last (action) axis. Shape ``a.shape[:-1]``."""
+def gaussian_log_prob(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray,
+                      axis: int = -1) -> np.ndarray:
+    """log N(a; mean, exp(log_std)^2), summed over the action axis ``axis`` (default the last)."""
     _check(a, mean, log_std)
     z = (a - mean) * np.exp(-log_std)
-    return -0.5 * (z * z).sum(-1) - log_std.sum(-1) - a.shape[-1] * _HALF_LOG_2PI
+    return -0.5 * (z * z).sum(axis) - log_std.sum(axis) - a.shape[axis] * _HALF_LOG_2PI
 
 
 def gaussian_log_prob_grads(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray):
@@ -50,20 +51,21 @@ def gaussian_log_prob_grads(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray
     return gaussian_log_prob_and_grads(a, mean, log_std)[1:]
 
 
-def gaussian_log_prob_and_grads(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray):
+def gaussian_log_prob_and_grads(a: np.ndarray, mean: np.ndarray, log_std: np.ndarray,
+                                axis: int = -1):
     """:func:`gaussian_log_prob` and its two gradients at once, sharing z (what a learner needs
-    every update). Returns ``(log_p a.shape[:-1], d/d mean a.shape, d/d log_std a.shape)``."""
+    every update). Returns ``(log_p, d/d mean, d/d log_std)``, the gradients shaped like ``a``."""
     _check(a, mean, log_std)
     inv_std = np.exp(-log_std)
     z = a - mean
     z *= inv_std
     z2 = z * z
-    log_p = -0.5 * z2.sum(-1) - log_std.sum(-1) - a.shape[-1] * _HALF_LOG_2PI
+    log_p = -0.5 * z2.sum(axis) - log_std.sum(axis) - a.shape[axis] * _HALF_LOG_2PI
     z *= inv_std
     z2 -= 1.0
     return log_p, z, z2
 
 
-def gaussian_entropy(log_std: np.ndarray) -> np.ndarray:
-    """Differential entropy, summed over the last axis; its gradient w.r.t. log_std is 1."""
-    return log_std.sum(-1) + log_std.shape[-1] * (0.5 + _HALF_LOG_2PI)
+def gaussian_entropy(log_std: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Differential entropy, summed over the action axis; its gradient w.r.t. log_std is 1."""
+    return log_std.sum(axis) + log_std.shape[axis] * (0.5 + _HALF_LOG_2PI)

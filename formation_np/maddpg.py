@@ -61,7 +61,6 @@ class MADDPG:
         self.critics = MLP((N * (O + A), *H, 1), N, rng=rng, dtype=dt)
         self.approx = MLP((O, *H, 2 * A), N * (N - 1), rng=rng, dtype=dt)
         self.targets = {name: getattr(self, name).copy() for name in NETWORKS}
-        self._scratch = {name: np.empty_like(self.targets[name].params) for name in NETWORKS}
         self.opts = {"actors": Adam(self.actors.params, cfg.actor_lr),
                      "critics": Adam(self.critics.params, cfg.critic_lr),
                      "approx": Adam(self.approx.params, cfg.approx_lr)}
@@ -122,11 +121,11 @@ class MADDPG:
         out["actor"], a_new = self.actor_loss(obs, act)                   # 4. Eq. (10)
         self._step("actors", out["actor"])
         if self.config.policy_estimation:
-            err = np.abs(self._approx_mean - a_new[self.modelled])
+            err = np.abs(self._approx_mean - a_new[self.modelled].transpose(0, 2, 1))
             out["approx_error"] = float(err.sum()) / err.size
         for name in NETWORKS:                                             # 5. targets
-            soft_update(self.targets[name].params, getattr(self, name).params, self.config.tau,
-                        self._scratch[name])
+            net = getattr(self, name)                                     # spent gradients = scratch
+            soft_update(self.targets[name].params, net.params, self.config.tau, buf=net.grads)
         self.updates += 1
         return out
 
@@ -157,18 +156,22 @@ class MADDPG:
         Per approximator: L = -mean_S [log N(a_j; tanh(m), exp(ls)^2) + lambda H]."""
         A, lam = self.A, self.config.entropy_weight
         xo = obs[:, self.modelled].transpose(1, 0, 2)                     # (N(N-1), S, O)
-        target = act[:, self.modelled].transpose(1, 0, 2)                 # (N(N-1), S, A)
-        o, cache = self.approx.forward(xo)
+        o, cache = self.approx.forward(xo)                                # (N(N-1), S, 2A)
         S = o.shape[1]
-        self._approx_mean = mean = np.tanh(o[..., :A])
-        log_std, mask = clamp_log_std(o[..., A:])
-        log_p, dmean, dls = gaussian_log_prob_and_grads(target, mean, log_std)
+        # the Gaussian's arithmetic runs on (N(N-1), A, S) blocks: on (.., S, A) slices NumPy
+        # pays its per-row overhead every A = 2 numbers (measured 2.3x slower)
+        oT = np.ascontiguousarray(o.transpose(0, 2, 1))                   # (N(N-1), 2A, S)
+        target = act[:, self.modelled].transpose(1, 2, 0)                 # (N(N-1), A, S)
+        self._approx_mean = mean = np.tanh(oT[:, :A])
+        log_std, mask = clamp_log_std(oT[:, A:])
+        log_p, dmean, dls = gaussian_log_prob_and_grads(target, mean, log_std, axis=1)
         # the entropy's gradient w.r.t. log_std is 1 (distributions.gaussian_entropy)
-        loss = -(log_p.sum() + lam * gaussian_entropy(log_std).sum()) / S
-        dout = np.empty_like(o)
-        np.multiply(dmean, (mean * mean - 1.0) / S, out=dout[..., :A])    # through tanh, negated
-        np.multiply(dls + lam, mask * (-1.0 / S), out=dout[..., A:])      # through the clamp
-        self.approx.backward(cache, dout, input_grad=False)
+        loss = -(log_p.sum() + lam * gaussian_entropy(log_std, axis=1).sum()) / S
+        dout = np.empty_like(oT)
+        np.multiply(dmean, (mean * mean - 1.0) / S, out=dout[:, :A])      # through tanh, negated
+        np.multiply(dls + lam, mask, out=dout[:, A:])                     # through the clamp
+        dout[:, A:] *= -1.0 / S
+        self.approx.backward(cache, dout.transpose(0, 2, 1), input_grad=False)
         return float(loss)
 
     def critic_target(self, next_obs: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
@@ -230,7 +233,7 @@ class MADDPG:
                                      "training stopped (lower the learning rates or check the rewards)")
         net = getattr(self, name)
         clip_grad_norm(net.grads, self.config.grad_clip)
-        self.opts[name].step(net.grads)
+        self.opts[name].step(net.grads, consume=True)     # the gradients are spent after this
 
     # ---- weights --------------------------------------------------------------------------
     def arrays(self) -> dict:

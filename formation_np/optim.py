@@ -40,10 +40,10 @@ class Adam:
         # the moments are kept as M = m / (1 - b1) and V = v / (1 - b2): see step()
         self._M = np.zeros_like(params)
         self._V = np.zeros_like(params)
-        self._buf = np.zeros_like(params)
+        self._buf = None                      # scratch, made on first need
         self.t = 0
 
-    def step(self, grad: np.ndarray) -> None:
+    def step(self, grad: np.ndarray, *, consume: bool = False) -> None:
         """One Adam step along ``grad`` (same shape as ``params``), in place.
 
         Algorithm 1 rearranged so that each step is 10 passes over the parameters instead of 16:
@@ -53,15 +53,19 @@ class Adam:
             lr m^ / (sqrt(v^) + eps) = lr_t M / (sqrt(V) + eps c),  lr_t = lr (1 - b1) c / (1 - b1^t),
 
         exactly (Kingma & Ba, Sec. 2, last paragraph, do the same for the bias corrections).
+        ``consume=True`` lets the step use ``grad``'s memory as its scratch (``grad`` is garbage
+        afterwards): one array fewer passing through the cache, for a caller whose gradients are
+        spent once the step is taken.
         """
         _check_same(grad, self.params, "grad", "params")
         self.t += 1
-        buf, M, V = self._buf, self._M, self._V
+        M, V = self._M, self._V
         # scalars of the parameters' own dtype: a float64 scalar would push float32 arrays
         # through NumPy's slow casting loop (measured 5x slower per pass)
         f = self.params.dtype.type
         M *= f(self.b1)
         M += grad
+        buf = grad if consume else self._scratch()
         np.multiply(grad, grad, out=buf)
         V *= f(self.b2)
         V += buf
@@ -71,6 +75,11 @@ class Adam:
         np.divide(M, buf, out=buf)
         buf *= f(self.lr * (1 - self.b1) * c / (1 - self.b1 ** self.t))
         self.params -= buf
+
+    def _scratch(self) -> np.ndarray:
+        if self._buf is None:
+            self._buf = np.empty_like(self.params)
+        return self._buf
 
     @property
     def m(self) -> np.ndarray:

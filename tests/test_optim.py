@@ -81,3 +81,15 @@ def test_bad_arguments():
         clip_grad_norm(np.zeros((1, 2)), 0.0)
     with pytest.raises(TypeError, match="params"):
         Adam([0.0, 1.0], 0.1)
+
+
+def test_adam_consume_takes_the_same_step():
+    rng = np.random.default_rng(0)
+    p = rng.standard_normal(6)
+    q = p.copy()
+    a, b = Adam(p, 0.01), Adam(q, 0.01)
+    for _ in range(3):
+        g = rng.standard_normal(6)
+        a.step(g.copy())
+        b.step(g.copy(), consume=True)
+    np.testing.assert_array_equal(p, q)
