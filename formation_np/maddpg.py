@@ -184,13 +184,18 @@ class MADDPG:
         t = self.targets
         a_next = np.tanh(t["actors"](next_obs.transpose(1, 0, 2)))         # (N, S, A)
         if cfg.policy_estimation:
-            m_next = np.tanh(t["approx"](next_obs[:, self.modelled].transpose(1, 0, 2))[..., :A])
+            # tanh of the whole contiguous output, then the mean columns: faster than on the slice
+            m_next = np.tanh(t["approx"](next_obs[:, self.modelled].transpose(1, 0, 2)))[..., :A]
             a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
         a2 = a_next[self.slot].transpose(0, 2, 1, 3)                       # (N, S, N, A)
         q2 = t["critics"](self._critic_input(next_obs, a2))                # (N, S, 1)
-        r = cfg.reward_scale * rew.T[..., None]
-        d = done.T[..., None]
-        y = r + cfg.gamma * (1.0 - d) * q2
+        # contiguous (N, S, 1) copies: NumPy is slow on the strided transposes of (S, N) slices
+        r = np.ascontiguousarray(rew.T)[..., None]
+        r *= cfg.reward_scale
+        d = np.ascontiguousarray(done.T)[..., None]
+        y = (1.0 - d) * q2
+        y *= cfg.gamma
+        y += r
         if cfg.absorbing_collision:
             y += d * (cfg.gamma / (1.0 - cfg.gamma)) * r
         return y
