@@ -155,7 +155,7 @@ class Consensus:
         return float(np.max(np.abs(1.0 - self.eps * lam))) if lam.size else 0.0
 
     def step(self, est: np.ndarray, reference=None, ref_velocity=None, dt: float = 0.0,
-             links: np.ndarray | None = None) -> np.ndarray:
+             links: np.ndarray | None = None, cs=None) -> np.ndarray:
         """One consensus step.
 
         est : (B, N, 3) estimates [x_c, y_c, theta_c];  reference : (B, 3) or (3,), needed when
@@ -163,39 +163,40 @@ class Consensus:
         links : (B, N, N) symmetric 0/1 mask of the edges that work this step (intermittent links,
         switching topologies), default all. A subgraph of G has no larger lambda_max, so the step
         stays stable; convergence then needs the leader to reach everyone *over time*.
+        cs : optional (cos, sin) of ``est[..., 2]``, (B, N) each, if the caller has them.
         Returns the new estimates (B, N, 3), headings wrapped to [-pi, pi).
         """
         n = len(self.A)
         if est.ndim != 3 or est.shape[1:] != (n, 3):
             raise ValueError(f"est must have shape (B, {n}, 3), got {est.shape}")
-        A = self.A
-        if links is not None:
-            if links.shape != (est.shape[0], n, n):
+        B = est.shape[0]
+        # every estimate as z_i = (x, y, cos theta, sin theta): headings mix as unit vectors and
+        # are read back as angles. Wrapped angle differences instead can settle in "twisted"
+        # states on a ring (neighbours a quarter turn apart cancel); see the module docstring.
+        c, s = (np.cos(est[..., 2]), np.sin(est[..., 2])) if cs is None else cs
+        z = np.stack([est[..., 0], est[..., 1], c, s], -1)               # (B, N, 4)
+        # the step z <- z + eps [sum_j a_ij (z_j - z_i) + g_i (z^r - z_i)] is z <- W z + eps g z^r
+        # with W = I - eps (L + G): one matrix product for all B environments
+        if links is None:
+            W = np.eye(n) - self.eps * self.matrix
+            z = (W @ z.transpose(1, 0, 2).reshape(n, 4 * B)).reshape(n, B, 4).transpose(1, 0, 2)
+        else:
+            if links.shape != (B, n, n):
                 raise ValueError(f"links must have shape (B, {n}, {n}), got {links.shape}")
-            A = A * links
-        delta = np.zeros_like(est)
-        # positions: sum_j a_ij (s_j - s_i) = (A s)_i - deg_i s_i, one matmul over the agents
-        xy = est[..., :2]
-        delta[..., :2] = A @ xy - A.sum(-1)[..., None] * xy
-        # headings: mixed as unit vectors u = (cos, sin), the same linear step, then read back as
-        # an angle. Wrapped angle differences instead can settle in "twisted" states on a ring
-        # (neighbours a quarter turn apart cancel) and never agree; see the module docstring.
-        th = est[..., 2]
-        u = np.stack([np.cos(th), np.sin(th)], -1)                 # (B, N, 2)
-        du = A @ u - A.sum(-1)[..., None] * u
+            A = self.A * links
+            L = A.sum(-1)[..., None] * np.eye(n) - A                        # (B, N, N) Laplacians
+            z = z - self.eps * ((L + np.diag(self.gains)) @ z)
         if self.pinned:
             if reference is None:
                 raise ValueError("a pinned consensus needs the reference (B, 3) or (3,)")
-            ref = np.broadcast_to(np.asarray(reference, float), (est.shape[0], 3))
-            g = self.gains[None, :, None]
-            delta[..., :2] += g * (ref[:, None, :2] - est[..., :2])
-            u_ref = np.stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])], -1)[:, None]
-            du = du + g * (u_ref - u)
-        out = est + self.eps * delta
-        u_new = u + self.eps * du
-        out[..., 2] = np.arctan2(u_new[..., 1], u_new[..., 0])
+            ref = np.broadcast_to(np.asarray(reference, float), (B, 3))
+            z_ref = np.stack([ref[:, 0], ref[:, 1], np.cos(ref[:, 2]), np.sin(ref[:, 2])], -1)
+            z += (self.eps * self.gains)[None, :, None] * z_ref[:, None, :]
+        out = np.empty_like(est)
+        out[..., :2] = z[..., :2]
+        out[..., 2] = np.arctan2(z[..., 3], z[..., 2])
         if ref_velocity is not None and self.feedforward:
-            out = out + dt * np.broadcast_to(np.asarray(ref_velocity, float), (est.shape[0], 3))[:, None]
+            out += dt * np.broadcast_to(np.asarray(ref_velocity, float), (B, 3))[:, None]
         out[..., 2] = wrap_angle(out[..., 2])
         return out
 
@@ -206,10 +207,11 @@ def rotation(theta: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
-def rotate(v: np.ndarray, theta: np.ndarray) -> np.ndarray:
+def rotate(v: np.ndarray, theta, cs=None) -> np.ndarray:
     """R(theta) v for planar vectors v (..., 2) and angles broadcasting against v[..., 0]:
-    (c x - s y, s x + c y), written out (an einsum of tiny matrices is several times slower)."""
-    c, s = np.cos(theta), np.sin(theta)
+    (c x - s y, s x + c y), written out (an einsum of tiny matrices is several times slower).
+    ``cs = (cos theta, sin theta)`` may be passed instead of recomputing them (theta unused)."""
+    c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
     x, y = v[..., 0], v[..., 1]
     out = np.empty(np.broadcast_shapes(x.shape, np.shape(c)) + (2,), np.result_type(v, c))
     out[..., 0] = c * x - s * y
@@ -217,12 +219,13 @@ def rotate(v: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return out
 
 
-def desired_positions(est: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+def desired_positions(est: np.ndarray, offsets: np.ndarray, cs=None) -> np.ndarray:
     """Eq. (15): p^d_i = (x_ci, y_ci) + R(theta_ci) f_i.
 
     est : (..., N, 3) each robot's reference estimate;  offsets : (N, 2) the desired offsets f_i
-    from the formation centre, m.  Returns (..., N, 2), m.
+    from the formation centre, m;  cs : optional (cos, sin) of ``est[..., 2]``.
+    Returns (..., N, 2), m.
     """
     if offsets.ndim != 2 or offsets.shape[1] != 2 or est.shape[-2:] != (offsets.shape[0], 3):
         raise ValueError(f"need est (..., N, 3) and offsets (N, 2), got {est.shape} and {offsets.shape}")
-    return est[..., :2] + rotate(offsets, est[..., 2])
+    return est[..., :2] + rotate(offsets, est[..., 2], cs)

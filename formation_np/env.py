@@ -38,7 +38,7 @@ import numpy as np
 from formation_np.config import EnvConfig
 from formation_np.consensus import Consensus, adjacency, desired_positions, graph_edges, rotate
 from formation_np.kinematics import (clip_speed, double_integrator_step, heading_vector,
-                                     off_axle_point, unicycle_step, wrap_angle)
+                                     unicycle_step, wrap_angle)
 from formation_np.scenario import Scenario, paper_scenario, random_positions
 
 
@@ -68,6 +68,49 @@ def pair_distances(p: np.ndarray) -> np.ndarray:
     dx = p[..., :, None, 0] - p[..., None, :, 0]
     dy = p[..., :, None, 1] - p[..., None, :, 1]
     return np.sqrt(dx * dx + dy * dy) + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
+
+
+def nearest_distances(p: np.ndarray) -> np.ndarray:
+    """Distance from every robot to its nearest other robot, (B, N), m: ``pair_distances(p).min(-1)``
+    for p (B, N, 2), computed on (N, N, B) blocks (NumPy is slow on the short N-axis rows)."""
+    n = p.shape[-2]
+    x, y = np.ascontiguousarray(p.transpose(2, 1, 0))                   # (N, B) each
+    dx = x[:, None] - x[None]
+    dy = y[:, None] - y[None]
+    d2 = dx * dx
+    d2 += dy * dy
+    d2 += np.where(np.eye(n, dtype=bool), np.inf, 0.0)[..., None]
+    return np.ascontiguousarray(np.sqrt(d2.min(1)).T)
+
+
+def observation_map(n_agents: int, observation: str = "neighbours", robot: str = "unicycle") -> np.ndarray:
+    """The linear part of the observation (the module docstring's table without the rotation).
+
+    Every planar entry k of robot i's observation is a fixed combination of the robots' planar
+    states, e_ik = sum_{f, j} L[i, k, f, j] s_fj, with the states f = (p, vel, q, p^d, c_xy) of
+    robots j. Returns L as (N P, 5 N): row i P + k, column f N + j; P planar entries a robot.
+    The unicycle's heading entries (cos, sin) are not planar and not included.
+    """
+    N = n_agents
+    P_, V, Q, D, C = range(5)
+    rows = []
+    for i in range(N):
+        e = lambda f, j, w=1.0: (f, j, w)
+        if observation == "neighbours":
+            ent = [[e(Q, i)], [e(D, i), e(P_, i, -1.0)]]
+            others = [j for j in range(N) if j != i]
+            ent += [[e(P_, j), e(P_, i, -1.0)] for j in others]
+            ent += [[e(V, j), e(V, i, -1.0)] for j in others]
+        else:
+            ent = [[e(P_, i), e(C, i, -1.0)], [e(Q, i)], [e(D, i), e(P_, i, -1.0)]]
+        if robot == "unicycle":
+            ent.append([e(V, i)])
+        for terms in ent:
+            row = np.zeros(5 * N)
+            for f, j, w in terms:
+                row[f * N + j] += w
+            rows.append(row)
+    return np.array(rows)
 
 
 class FormationEnv:
@@ -105,6 +148,13 @@ class FormationEnv:
         edges = np.array(graph_edges(self.scenario.graph, N), int).reshape(-1, 2)
         self._edge_parity = [adjacency(N, edges[k::2]) for k in (0, 1)]
         self.prev_nearest = np.zeros((B, N))
+        # observe(): the linear map of the planar entries, acting on x and y alike (kron with
+        # I_2), and its quarter-turned twin for the rotation into each robot's frame
+        L2 = np.kron(observation_map(N, self.config.observation, self.config.robot), np.eye(2))
+        perp = np.kron(np.eye(L2.shape[0] // 2), np.array([[0.0, 1.0], [-1.0, 0.0]]))
+        self._obs_maps = np.concatenate([L2, perp @ L2], 0).T          # (10 N, 2 * 2 N P)
+        self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
+        self._set_frame()
 
     # ---- sizes ----------------------------------------------------------------------------
     @property
@@ -168,8 +218,16 @@ class FormationEnv:
             self.est[idx] = np.concatenate([p, theta[..., None]], -1)
             if self.consensus.pinned:
                 self.est[idx[:, None], np.flatnonzero(self.consensus.gains)] = sc.reference
-        self.p_des = desired_positions(self.est, sc.offsets)      # a new array: old ones stay valid
-        self.prev_nearest[idx] = pair_distances(self.p[idx]).min(-1)
+        self._heading = (np.cos(self.theta), np.sin(self.theta))
+        self._set_frame()
+        self.prev_nearest[idx] = nearest_distances(self.p[idx])
+
+    def _set_frame(self) -> None:
+        """After the estimates change: cos and sin of every frame angle theta_ci (B, N), used by
+        the observation, the next action's rotation and Eq. (15), and the desired positions."""
+        self._frame = (np.cos(self.est[..., 2]), np.sin(self.est[..., 2]))
+        # a new array each time: arrays handed out earlier stay valid
+        self.p_des = desired_positions(self.est, self.scenario.offsets, self._frame)
 
     # ---- step -----------------------------------------------------------------------------
     def step(self, action: np.ndarray):
@@ -196,7 +254,7 @@ class FormationEnv:
             raise ValueError("action contains NaN or inf")
         cfg, sc = self.config, self.scenario
         # the action is given in the frame of the robot's reference estimate, like its observation
-        accel = rotate(cfg.a_max * np.clip(action, -1.0, 1.0), self.est[..., 2])
+        accel = rotate(cfg.a_max * np.clip(action, -1.0, 1.0), None, self._frame)
         p_old = self.p
         if cfg.robot == "point":
             self.p, self.q = double_integrator_step(self.p, self.q, accel, cfg.dt, sc.v_max)
@@ -205,15 +263,17 @@ class FormationEnv:
             self.q = clip_speed(self.q + accel * cfg.dt, sc.v_max)
             self.r, self.theta, _ = unicycle_step(self.r, self.theta, self.q, cfg.dt, cfg.off_axle,
                                                   sc.v_max, cfg.w_max, cfg.substeps)
-            self.p = off_axle_point(self.r, self.theta, cfg.off_axle)
+            self._heading = c, s_ = np.cos(self.theta), np.sin(self.theta)
+            self.p = np.stack([self.r[..., 0] + cfg.off_axle * c, self.r[..., 1] + cfg.off_axle * s_], -1)
             self.vel = (self.p - p_old) / cfg.dt
         # estimates mix with the reference of this step, then both advance by dt v^r together
-        self.est = self.consensus.step(self.est, self.ref, sc.reference_velocity, cfg.dt, self._links())
+        self.est = self.consensus.step(self.est, self.ref, sc.reference_velocity, cfg.dt,
+                                       self._links(), self._frame)
         self.ref = self.ref + cfg.dt * sc.reference_velocity
         self.ref[:, 2] = wrap_angle(self.ref[:, 2])
-        nearest = pair_distances(self.p).min(-1)
+        self._set_frame()
+        nearest = nearest_distances(self.p)
         collided = self._collided(nearest)
-        self.p_des = desired_positions(self.est, sc.offsets)
         err = self.p_des - self.p
         reward = np.where(collided, cfg.collision_reward, -(np.abs(err[..., 0]) + np.abs(err[..., 1])))
         self.prev_nearest = nearest
@@ -251,24 +311,25 @@ class FormationEnv:
         return self.p_des
 
     def observe(self) -> np.ndarray:
-        """Observations (B, N, O) of the current state; see the table in the module docstring."""
+        """Observations (B, N, O) of the current state; see the table in the module docstring.
+
+        The planar entries are one matrix product of the stacked states with
+        :func:`observation_map` (and its quarter-turned twin), rotated by -theta_ci:
+        (x, y) -> (c x + s y, c y - s x)."""
         B, N = self.B, self.N
-        err = self.desired() - self.p
-        if self.config.observation == "neighbours":
-            rel_p = self.p[:, self.others] - self.p[:, :, None]      # (B, N, N-1, 2)
-            rel_v = self.vel[:, self.others] - self.vel[:, :, None]
-            parts = [self.q, err, rel_p.reshape(B, N, -1), rel_v.reshape(B, N, -1)]
-        else:
-            parts = [self.p - self.est[..., :2], self.q, err]
+        states = np.concatenate([a.reshape(B, 2 * N) for a in
+                                 (self.p, self.vel, self.q, self.p_des, self.est[..., :2])], 1)
+        GH = states @ self._obs_maps                                      # (B, 2 * N * 2P)
+        half = GH.shape[1] // 2
+        G, H = GH[:, :half].reshape(B, N, -1), GH[:, half:].reshape(B, N, -1)
+        c, s = (a[..., None] for a in self._frame)
+        obs = np.empty((B, N, self.obs_dim))
+        planar = obs[..., :G.shape[2]]
+        np.multiply(G, c, out=planar)
+        planar += H * s
         if self.config.robot == "unicycle":
-            parts.append(self.vel)
-        obs = np.concatenate(parts, -1)
-        # every entry so far is a planar vector (x, y): turn them all into robot i's frame at once
-        c, s = np.cos(self.est[..., 2:3]), np.sin(self.est[..., 2:3])   # rotate by -theta_ci
-        x, y = obs[..., 0::2].copy(), obs[..., 1::2].copy()
-        obs[..., 0::2] = c * x + s * y
-        obs[..., 1::2] = c * y - s * x
-        if self.config.robot == "unicycle":
-            rel_heading = self.theta - self.est[..., 2]
-            obs = np.concatenate([obs, np.cos(rel_heading)[..., None], np.sin(rel_heading)[..., None]], -1)
+            ch, sh = self._heading                                         # cos, sin of theta_i
+            c, s = self._frame
+            obs[..., -2] = ch * c + sh * s                                 # cos(theta_i - theta_ci)
+            obs[..., -1] = sh * c - ch * s                                 # sin(theta_i - theta_ci)
         return obs

@@ -211,3 +211,35 @@ def test_consensus_converges_with_intermittent_or_switching_links(changes):
     for _ in range(500):
         env.step(np.zeros((2, 4, 2)))
     np.testing.assert_allclose(env.est, 0.0, atol=1e-3)
+
+
+@given(st.sampled_from(["point", "unicycle"]), st.sampled_from(["neighbours", "paper"]),
+       st.integers(0, 2**31))
+def test_observation_equals_the_table_robot_by_robot(robot, observation, seed):
+    """observe() (one matrix product and a rotation) against the docstring's table, written out
+    for each robot with its rotation matrix, after a few steps with turned estimates."""
+    rng = RNG(seed)
+    env = FormationEnv(config=EnvConfig(robot=robot, observation=observation), n_envs=2)
+    env.set_state(np.arange(2), random_positions(rng, 2, 4), rng.uniform(-np.pi, np.pi, (2, 4)))
+    env.est = env.est + rng.uniform(-1, 1, env.est.shape) * [0.5, 0.5, 3.0]   # turned frames
+    env._set_frame()
+    for _ in range(3):
+        obs = env.step(rng.uniform(-1, 1, (2, 4, 2)))[0]
+    for b in range(2):
+        for i in range(4):
+            th = env.est[b, i, 2]
+            Rt = np.array([[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])   # R(-theta_ci)
+            p, v = env.p[b], env.vel[b]
+            err = env.desired()[b, i] - p[i]
+            if observation == "neighbours":
+                others = [j for j in range(4) if j != i]
+                vecs = [env.q[b, i], err] + [p[j] - p[i] for j in others] + [v[j] - v[i] for j in others]
+            else:
+                vecs = [p[i] - env.est[b, i, :2], env.q[b, i], err]
+            if robot == "unicycle":
+                vecs.append(v[i])
+            want = np.concatenate([Rt @ x for x in vecs])
+            if robot == "unicycle":
+                rel = env.theta[b, i] - th
+                want = np.concatenate([want, [np.cos(rel), np.sin(rel)]])
+            np.testing.assert_allclose(obs[b, i], want, atol=1e-12)
