@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a rough number in seconds)")
     ap.add_argument("--blas-threads", type=int, default=None, help="BLAS threads (default as in training: 1)")
     args = ap.parse_args(argv)
-    from formation_np.blas import cli_default, get_threads
+    from formation_np.runtime import cli_default, get_threads
     cli_default(args.blas_threads)
     n_up = 60 if args.quick else 300
     n_env = 200 if args.quick else 2000

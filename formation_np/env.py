@@ -148,11 +148,8 @@ class FormationEnv:
         edges = np.array(graph_edges(self.scenario.graph, N), int).reshape(-1, 2)
         self._edge_parity = [adjacency(N, edges[k::2]) for k in (0, 1)]
         self.prev_nearest = np.zeros((B, N))
-        # observe(): the linear map of the planar entries, acting on x and y alike (kron with
-        # I_2), and its quarter-turned twin for the rotation into each robot's frame
-        L2 = np.kron(observation_map(N, self.config.observation, self.config.robot), np.eye(2))
-        perp = np.kron(np.eye(L2.shape[0] // 2), np.array([[0.0, 1.0], [-1.0, 0.0]]))
-        self._obs_maps = np.concatenate([L2, perp @ L2], 0).T          # (10 N, 2 * 2 N P)
+        self._obs_map = observation_map(N, self.config.observation, self.config.robot)
+        self._obs_dim = self.obs_dim
         self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
         self._set_frame()
 
@@ -313,23 +310,23 @@ class FormationEnv:
     def observe(self) -> np.ndarray:
         """Observations (B, N, O) of the current state; see the table in the module docstring.
 
-        The planar entries are one matrix product of the stacked states with
-        :func:`observation_map` (and its quarter-turned twin), rotated by -theta_ci:
-        (x, y) -> (c x + s y, c y - s x)."""
+        The planar entries are one matrix product of :func:`observation_map` with the stacked
+        states, for x and y apart, rotated by -theta_ci: (x, y) -> (c x + s y, c y - s x). The
+        work runs on (N, P, B) blocks, whose long last axis suits NumPy."""
         B, N = self.B, self.N
-        states = np.concatenate([a.reshape(B, 2 * N) for a in
-                                 (self.p, self.vel, self.q, self.p_des, self.est[..., :2])], 1)
-        GH = states @ self._obs_maps                                      # (B, 2 * N * 2P)
-        half = GH.shape[1] // 2
-        G, H = GH[:, :half].reshape(B, N, -1), GH[:, half:].reshape(B, N, -1)
-        c, s = (a[..., None] for a in self._frame)
-        obs = np.empty((B, N, self.obs_dim))
-        planar = obs[..., :G.shape[2]]
-        np.multiply(G, c, out=planar)
-        planar += H * s
+        S = np.empty((2, 5 * N, B))                                       # (x | y, f N + j, B)
+        for f, a in enumerate((self.p, self.vel, self.q, self.p_des, self.est[..., :2])):
+            S[:, f * N:(f + 1) * N] = a.transpose(2, 1, 0)
+        X = (self._obs_map @ S[0]).reshape(N, -1, B)                      # world frame (N, P, B)
+        Y = (self._obs_map @ S[1]).reshape(N, -1, B)
+        c, s = (np.ascontiguousarray(a.T)[:, None] for a in self._frame)  # (N, 1, B)
+        obs = np.empty((B, N, self._obs_dim))
+        P2 = 2 * X.shape[1]
+        obs[..., 0:P2:2] = (c * X + s * Y).transpose(2, 0, 1)
+        obs[..., 1:P2:2] = (c * Y - s * X).transpose(2, 0, 1)
         if self.config.robot == "unicycle":
             ch, sh = self._heading                                         # cos, sin of theta_i
             c, s = self._frame
-            obs[..., -2] = ch * c + sh * s                                 # cos(theta_i - theta_ci)
-            obs[..., -1] = sh * c - ch * s                                 # sin(theta_i - theta_ci)
+            obs[..., P2] = ch * c + sh * s                                 # cos(theta_i - theta_ci)
+            obs[..., P2 + 1] = sh * c - ch * s                             # sin(theta_i - theta_ci)
         return obs

@@ -85,16 +85,26 @@ def unicycle_step(r, theta, q, dt: float, d: float, v_max: float, w_max: float,
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
     h = dt / substeps
-    r = np.array(r, dtype=float)
+    rx, ry = np.array(r[..., 0], dtype=float), np.array(r[..., 1], dtype=float)
+    qx, qy = np.array(q[..., 0], dtype=float), np.array(q[..., 1], dtype=float)
+    theta = np.array(theta, dtype=float)
+    c, s = np.cos(theta), np.sin(theta)
     for _ in range(int(substeps)):
-        v, w = commands_from_velocity(theta, q, d)
+        v = c * qx + s * qy                                  # (v, w) = M(theta) q
+        w = (c * qy - s * qx) / d
         v = np.clip(v, -v_max, v_max)
         w = np.clip(w, -w_max, w_max)
-        mid = theta + 0.5 * h * w
-        r[..., 0] += h * v * np.cos(mid)
-        r[..., 1] += h * v * np.sin(mid)
-        theta = theta + h * w
-    return r, wrap_angle(theta), (v, w)
+        # the middle and the end of the sub-interval are headings theta + e and theta + 2e,
+        # e = h w / 2: by the angle-addition formulas one cos/sin pair (of e) gives both
+        e = (0.5 * h) * w
+        ce, se = np.cos(e), np.sin(e)
+        cm, sm = c * ce - s * se, s * ce + c * se            # cos, sin of the midpoint heading
+        hv = h * v
+        rx += hv * cm
+        ry += hv * sm
+        c, s = cm * ce - sm * se, sm * ce + cm * se          # cos, sin at the end
+        theta = theta + 2.0 * e
+    return np.stack([rx, ry], -1), wrap_angle(theta), (v, w)
 
 
 def off_axle_point(r: np.ndarray, theta: np.ndarray, d: float) -> np.ndarray:

@@ -260,7 +260,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-estimation", action="store_true",
                     help="use the other agents' true target policies (plain MADDPG)")
     args = ap.parse_args(argv)
-    from formation_np.blas import cli_default
+    from formation_np.runtime import cli_default
     cli_default(args.blas_threads)
     try:
         cfg = preset(args.preset)

@@ -104,7 +104,7 @@ def test_ablation_cli_smoke(tmp_path):
 
 
 def test_blas_threads_can_be_set_and_read():
-    from formation_np import blas
+    from formation_np import runtime as blas
     before = blas.get_threads()
     if before is None:
         pytest.skip("this numpy has no bundled OpenBLAS")
@@ -123,3 +123,11 @@ def test_bench_quick_json_reports_every_key():
         assert key in d, key
     assert 0 < d["update_ms_p10"] <= d["update_ms_median"] <= d["update_ms_p90"]
     assert d["obs_dim"] == 20 and d["batch"] == 256 and d["env_agent_steps_per_s_b256"] > 0
+
+
+def test_keep_freed_memory_takes_on_glibc():
+    import platform
+
+    from formation_np import runtime
+    ok = runtime.keep_freed_memory()
+    assert ok == (platform.system() == "Linux" and platform.libc_ver()[0] == "glibc")
