@@ -26,6 +26,7 @@ Shapes: estimates (B, N, 3) for B environments of N robots; reference (B, 3) or 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -135,6 +136,11 @@ class Consensus:
             raise ValueError(f"eps = {self.eps} diverges on this graph: consensus needs "
                              f"eps < 2 / lambda_max = {2.0 / lam_max:.4f}")
 
+    @cached_property
+    def _W(self) -> np.ndarray:
+        """W = I - eps (L + G): one step of the estimates' error, e <- W e."""
+        return np.eye(len(self.A)) - self.eps * self.matrix
+
     @property
     def pinned(self) -> bool:
         """True if some agent sees the reference (pinned consensus), False for average consensus."""
@@ -178,8 +184,7 @@ class Consensus:
         # the step z <- z + eps [sum_j a_ij (z_j - z_i) + g_i (z^r - z_i)] is z <- W z + eps g z^r
         # with W = I - eps (L + G): one matrix product for all B environments
         if links is None:
-            W = np.eye(n) - self.eps * self.matrix
-            z = (W @ z.transpose(1, 0, 2).reshape(n, 4 * B)).reshape(n, B, 4).transpose(1, 0, 2)
+            z = (self._W @ z.transpose(1, 0, 2).reshape(n, 4 * B)).reshape(n, B, 4).transpose(1, 0, 2)
         else:
             if links.shape != (B, n, n):
                 raise ValueError(f"links must have shape (B, {n}, {n}), got {links.shape}")

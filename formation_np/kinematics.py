@@ -58,8 +58,9 @@ def commands_from_velocity(theta, q, d: float):
 
 def clip_speed(q: np.ndarray, v_max: float) -> np.ndarray:
     """Scale every planar vector q (..., 2) down to norm at most v_max (keeps its direction)."""
-    speed = np.sqrt(q[..., 0:1] ** 2 + q[..., 1:2] ** 2)
-    return q * np.minimum(1.0, v_max / np.maximum(speed, 1e-12))
+    x, y = q[..., 0], q[..., 1]
+    scale = np.minimum(1.0, v_max / np.maximum(np.sqrt(x * x + y * y), 1e-12))
+    return q * np.asarray(scale)[..., None]
 
 
 def double_integrator_step(p, q, accel, dt: float, v_max: float):
