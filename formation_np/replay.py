@@ -57,7 +57,7 @@ class ReplayBuffer:
         """Views (obs, act, rew, next_obs, done) of a (M, F) block of rows."""
         out, off = [], 0
         for _, tail in self._fields:
-            width = int(np.prod(tail))
+            width = tail[0] * (tail[1] if len(tail) > 1 else 1)
             out.append(rows[:, off:off + width].reshape(len(rows), *tail))
             off += width
         return out
