@@ -19,6 +19,9 @@
 #
 # ## 1. Adam
 # Kingma & Ba's Algorithm 1: running means of the gradient and of its square, bias-corrected.
+# The code keeps the two means without their $(1-\beta)$ factors, which saves passes over the
+# parameters; the docstring shows the algebra, and `tests/test_optim.py` checks every step and
+# both moments against Algorithm 1 written out.
 
 # %%
 import matplotlib.pyplot as plt

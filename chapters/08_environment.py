@@ -69,6 +69,20 @@ import formation_np.env as env_module
 print(env_module.__doc__[env_module.__doc__.index("Observation of robot i"):])
 
 # %% [markdown]
+# Every planar entry of the table is a fixed combination of the robots' planar states
+# $(p, v, q, p^d, c)$ — "$p_j - p_i$" is $+1$ on $p_j$ and $-1$ on $p_i$ — so `observe()` is one
+# matrix product of `observation_map` with the stacked states of all $B$ environments, then the
+# rotation into each robot's frame. Robot 0's rows for the paper's four robots:
+
+# %%
+from formation_np.env import observation_map
+L = observation_map(4, "neighbours", "unicycle")
+names = [f"{f}{j}" for f in ("p", "v", "q", "pd", "c") for j in range(4)]
+print("      " + " ".join(f"{n:>3s}" for n in names))
+for k, row in enumerate(L[:9]):
+    print(f"e0{k}:  " + " ".join(f"{x:3.0f}" if x else "  ." for x in row))
+
+# %% [markdown]
 # ## Every open choice, as a named setting
 # PAPER.md §6 lists what the paper leaves open. Each is a field of `EnvConfig` or `TrainConfig`
 # with its reason in the docstring:

@@ -137,6 +137,14 @@ class Consensus:
                              f"eps < 2 / lambda_max = {2.0 / lam_max:.4f}")
 
     @cached_property
+    def _pinned(self) -> bool:
+        return self.pinned
+
+    @cached_property
+    def _leaders(self) -> list[int]:
+        return [int(i) for i in np.flatnonzero(self.gains)]
+
+    @cached_property
     def _W(self) -> np.ndarray:
         """W = I - eps (L + G): one step of the estimates' error, e <- W e."""
         return np.eye(len(self.A)) - self.eps * self.matrix
@@ -179,29 +187,36 @@ class Consensus:
         # every estimate as z_i = (x, y, cos theta, sin theta): headings mix as unit vectors and
         # are read back as angles. Wrapped angle differences instead can settle in "twisted"
         # states on a ring (neighbours a quarter turn apart cancel); see the module docstring.
+        # Laid out (N, 4, B), robots first: the long last axis suits NumPy.
         c, s = (np.cos(est[..., 2]), np.sin(est[..., 2])) if cs is None else cs
-        z = np.stack([est[..., 0], est[..., 1], c, s], -1)               # (B, N, 4)
+        z = np.empty((n, 4, B))
+        for k, a in enumerate((est[..., 0], est[..., 1], c, s)):
+            z[:, k] = a.T
         # the step z <- z + eps [sum_j a_ij (z_j - z_i) + g_i (z^r - z_i)] is z <- W z + eps g z^r
         # with W = I - eps (L + G): one matrix product for all B environments
         if links is None:
-            z = (self._W @ z.transpose(1, 0, 2).reshape(n, 4 * B)).reshape(n, B, 4).transpose(1, 0, 2)
+            z = (self._W @ z.reshape(n, 4 * B)).reshape(n, 4, B)
         else:
             if links.shape != (B, n, n):
                 raise ValueError(f"links must have shape (B, {n}, {n}), got {links.shape}")
             A = self.A * links
-            L = A.sum(-1)[..., None] * np.eye(n) - A                        # (B, N, N) Laplacians
-            z = z - self.eps * ((L + np.diag(self.gains)) @ z)
-        if self.pinned:
+            W = np.eye(n) - self.eps * (A.sum(-1)[..., None] * np.eye(n) - A + np.diag(self.gains))
+            z = (W @ z.transpose(2, 0, 1)).transpose(1, 2, 0)                 # (B, N, N) W_b
+        if self._pinned:
             if reference is None:
                 raise ValueError("a pinned consensus needs the reference (B, 3) or (3,)")
             ref = np.broadcast_to(np.asarray(reference, float), (B, 3))
-            z_ref = np.stack([ref[:, 0], ref[:, 1], np.cos(ref[:, 2]), np.sin(ref[:, 2])], -1)
-            z += (self.eps * self.gains)[None, :, None] * z_ref[:, None, :]
+            z_ref = np.stack([ref[:, 0], ref[:, 1], np.cos(ref[:, 2]), np.sin(ref[:, 2])])  # (4, B)
+            for i in self._leaders:
+                z[i] += (self.eps * self.gains[i]) * z_ref
         out = np.empty_like(est)
-        out[..., :2] = z[..., :2]
-        out[..., 2] = np.arctan2(z[..., 3], z[..., 2])
+        out[..., 0] = z[:, 0].T
+        out[..., 1] = z[:, 1].T
+        out[..., 2] = np.arctan2(z[:, 3], z[:, 2]).T
         if ref_velocity is not None and self.feedforward:
-            out += dt * np.broadcast_to(np.asarray(ref_velocity, float), (B, 3))[:, None]
+            v = np.broadcast_to(np.asarray(ref_velocity, float), (B, 3))
+            if v.any():
+                out += dt * v[:, None]
         out[..., 2] = wrap_angle(out[..., 2])
         return out
 

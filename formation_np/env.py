@@ -152,6 +152,7 @@ class FormationEnv:
         self._obs_dim = self.obs_dim
         self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
         self._set_frame()
+        self._last_obs = None          # the observation step() returned, while still current
 
     # ---- sizes ----------------------------------------------------------------------------
     @property
@@ -191,11 +192,21 @@ class FormationEnv:
             theta = rng.uniform(-np.pi, np.pi, (k, self.N))
         else:
             theta = np.broadcast_to(sc.initial_headings, (k, self.N)).copy()
-        self.set_state(idx, p, theta)
-        return self.observe()
+        self._place(idx, p, theta)
+        if self._last_obs is None:
+            return self.observe()
+        # the other environments did not move since the last step: only rows idx are new
+        obs = self._last_obs.copy()
+        obs[idx] = self._observe(idx)
+        self._last_obs = obs
+        return obs
 
     def set_state(self, idx, p: np.ndarray, theta: np.ndarray) -> None:
         """Place environments ``idx`` at rest with off-axle points p (k, N, 2) and headings theta (k, N)."""
+        self._place(idx, p, theta)
+        self._last_obs = None
+
+    def _place(self, idx, p: np.ndarray, theta: np.ndarray) -> None:
         idx = np.atleast_1d(idx)
         p, theta = np.asarray(p, float), np.asarray(theta, float)
         if p.shape != (len(idx), self.N, 2) or theta.shape != (len(idx), self.N):
@@ -215,16 +226,23 @@ class FormationEnv:
             self.est[idx] = np.concatenate([p, theta[..., None]], -1)
             if self.consensus.pinned:
                 self.est[idx[:, None], np.flatnonzero(self.consensus.gains)] = sc.reference
-        self._heading = (np.cos(self.theta), np.sin(self.theta))
-        self._set_frame()
+        self._heading[0][idx], self._heading[1][idx] = np.cos(theta), np.sin(theta)
+        self._set_frame(idx)
         self.prev_nearest[idx] = nearest_distances(self.p[idx])
 
-    def _set_frame(self) -> None:
-        """After the estimates change: cos and sin of every frame angle theta_ci (B, N), used by
-        the observation, the next action's rotation and Eq. (15), and the desired positions."""
-        self._frame = (np.cos(self.est[..., 2]), np.sin(self.est[..., 2]))
-        # a new array each time: arrays handed out earlier stay valid
-        self.p_des = desired_positions(self.est, self.scenario.offsets, self._frame)
+    def _set_frame(self, idx=None) -> None:
+        """After the estimates change (of environments ``idx``, default all): cos and sin of
+        every frame angle theta_ci (B, N), used by the observation, the next action's rotation
+        and Eq. (15), and the desired positions."""
+        if idx is None:
+            self._frame = (np.cos(self.est[..., 2]), np.sin(self.est[..., 2]))
+            self.p_des = desired_positions(self.est, self.scenario.offsets, self._frame)
+            return
+        c, s = self._frame
+        c[idx], s[idx] = np.cos(self.est[idx, :, 2]), np.sin(self.est[idx, :, 2])
+        # a new array: desired positions handed out earlier stay valid
+        self.p_des = self.p_des.copy()
+        self.p_des[idx] = desired_positions(self.est[idx], self.scenario.offsets, (c[idx], s[idx]))
 
     # ---- step -----------------------------------------------------------------------------
     def step(self, action: np.ndarray):
@@ -276,7 +294,8 @@ class FormationEnv:
         self.prev_nearest = nearest
         self.t += 1
         ended = collided.any(1) | (self.t >= cfg.episode_steps)
-        return self.observe(), reward, collided, ended, {"collided": collided, "nearest": nearest}
+        obs = self._last_obs = self.observe()
+        return obs, reward, collided, ended, {"collided": collided, "nearest": nearest}
 
     def _links(self) -> np.ndarray | None:
         """(B, N, N) working links this step (EnvConfig.link_dropout, switch_every), or None."""
@@ -313,20 +332,26 @@ class FormationEnv:
         The planar entries are one matrix product of :func:`observation_map` with the stacked
         states, for x and y apart, rotated by -theta_ci: (x, y) -> (c x + s y, c y - s x). The
         work runs on (N, P, B) blocks, whose long last axis suits NumPy."""
-        B, N = self.B, self.N
+        return self._observe(slice(None))
+
+    def _observe(self, idx) -> np.ndarray:
+        """observe() for the environments ``idx`` (a slice or an index array) only."""
+        N = self.N
+        p = self.p[idx]
+        B = len(p)
         S = np.empty((2, 5 * N, B))                                       # (x | y, f N + j, B)
-        for f, a in enumerate((self.p, self.vel, self.q, self.p_des, self.est[..., :2])):
+        for f, a in enumerate((p, self.vel[idx], self.q[idx], self.p_des[idx], self.est[idx, :, :2])):
             S[:, f * N:(f + 1) * N] = a.transpose(2, 1, 0)
         X = (self._obs_map @ S[0]).reshape(N, -1, B)                      # world frame (N, P, B)
         Y = (self._obs_map @ S[1]).reshape(N, -1, B)
-        c, s = (np.ascontiguousarray(a.T)[:, None] for a in self._frame)  # (N, 1, B)
+        cf, sf = self._frame[0][idx], self._frame[1][idx]
+        c, s = (np.ascontiguousarray(a.T)[:, None] for a in (cf, sf))     # (N, 1, B)
         obs = np.empty((B, N, self._obs_dim))
         P2 = 2 * X.shape[1]
         obs[..., 0:P2:2] = (c * X + s * Y).transpose(2, 0, 1)
         obs[..., 1:P2:2] = (c * Y - s * X).transpose(2, 0, 1)
         if self.config.robot == "unicycle":
-            ch, sh = self._heading                                         # cos, sin of theta_i
-            c, s = self._frame
-            obs[..., P2] = ch * c + sh * s                                 # cos(theta_i - theta_ci)
-            obs[..., P2 + 1] = sh * c - ch * s                             # sin(theta_i - theta_ci)
+            ch, sh = self._heading[0][idx], self._heading[1][idx]          # cos, sin of theta_i
+            obs[..., P2] = ch * cf + sh * sf                               # cos(theta_i - theta_ci)
+            obs[..., P2 + 1] = sh * cf - ch * sf                           # sin(theta_i - theta_ci)
         return obs

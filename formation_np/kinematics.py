@@ -93,8 +93,8 @@ def unicycle_step(r, theta, q, dt: float, d: float, v_max: float, w_max: float,
     for _ in range(int(substeps)):
         v = c * qx + s * qy                                  # (v, w) = M(theta) q
         w = (c * qy - s * qx) / d
-        v = np.clip(v, -v_max, v_max)
-        w = np.clip(w, -w_max, w_max)
+        v = np.minimum(np.maximum(v, -v_max), v_max)        # clip (np.clip is 3x slower here)
+        w = np.minimum(np.maximum(w, -w_max), w_max)
         # the middle and the end of the sub-interval are headings theta + e and theta + 2e,
         # e = h w / 2: by the angle-addition formulas one cos/sin pair (of e) gives both
         e = (0.5 * h) * w

@@ -138,11 +138,15 @@ def random_positions(rng: np.random.Generator, B: int, n: int, half_width: float
     """B random starts of n robots, uniform in the box [-half_width, half_width]^2 (m), every pair
     at least ``min_separation`` apart (rejection sampling per start). Returns (B, n, 2)."""
     out = np.empty((B, n, 2))
+    diag = np.eye(n, dtype=bool)
     for b in range(B):
         for _ in range(max_tries):
             p = rng.uniform(-half_width, half_width, (n, 2))
-            dist = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(n) * 1e9
-            if dist.min() >= min_separation:
+            dx = p[:, None, 0] - p[None, :, 0]
+            dy = p[:, None, 1] - p[None, :, 1]
+            d2 = dx * dx + dy * dy
+            d2[diag] = np.inf
+            if d2.min() >= min_separation ** 2:
                 out[b] = p
                 break
         else:

@@ -243,3 +243,20 @@ def test_observation_equals_the_table_robot_by_robot(robot, observation, seed):
                 rel = env.theta[b, i] - th
                 want = np.concatenate([want, [np.cos(rel), np.sin(rel)]])
             np.testing.assert_allclose(obs[b, i], want, atol=1e-12)
+
+
+@pytest.mark.parametrize("robot", ["point", "unicycle"])
+def test_reset_of_some_environments_returns_the_fresh_observation(robot):
+    """reset(mask) recomputes only the reset rows of the last step's observation: it must
+    equal observe() from scratch, and leave the array step() returned untouched."""
+    rng = RNG(4)
+    env = FormationEnv(config=EnvConfig(robot=robot), n_envs=5)
+    env.reset(rng)
+    for _ in range(3):
+        stepped = env.step(rng.uniform(-1, 1, (5, 4, 2)))[0]
+    kept = stepped.copy()
+    mask = np.array([True, False, True, False, False])
+    obs = env.reset(rng, mask=mask)
+    np.testing.assert_array_equal(stepped, kept)
+    np.testing.assert_allclose(obs, env.observe(), atol=1e-12)
+    assert not np.allclose(obs[mask], kept[mask]) and np.array_equal(obs[~mask], kept[~mask])
