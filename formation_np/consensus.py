@@ -233,8 +233,9 @@ def rotate(v: np.ndarray, theta, cs=None) -> np.ndarray:
     ``cs = (cos theta, sin theta)`` may be passed instead of recomputing them (theta unused)."""
     c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
     x, y = v[..., 0], v[..., 1]
-    out = np.empty(np.broadcast_shapes(x.shape, np.shape(c)) + (2,), np.result_type(v, c))
-    out[..., 0] = c * x - s * y
+    xr = c * x - s * y
+    out = np.empty(np.shape(xr) + (2,), np.result_type(xr))
+    out[..., 0] = xr
     out[..., 1] = s * x + c * y
     return out
 

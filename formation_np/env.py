@@ -79,7 +79,7 @@ def nearest_distances(p: np.ndarray) -> np.ndarray:
     dy = y[:, None] - y[None]
     d2 = dx * dx
     d2 += dy * dy
-    d2 += np.where(np.eye(n, dtype=bool), np.inf, 0.0)[..., None]
+    d2[np.arange(n), np.arange(n)] = np.inf                              # no robot is its own neighbour
     return np.ascontiguousarray(np.sqrt(d2.min(1)).T)
 
 

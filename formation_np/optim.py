@@ -122,7 +122,7 @@ def clip_grad_norm(grads: np.ndarray, max_norm: float) -> np.ndarray:
         raise ValueError(f"grads must have shape (K, P), got {grads.shape}")
     # row-wise dot products as one batched matmul (BLAS): 2x faster than einsum here
     norms = np.sqrt((grads[:, None, :] @ grads[:, :, None]).reshape(-1))
-    if np.isfinite(max_norm):
+    if np.isfinite(max_norm) and norms.max() > max_norm:       # skip the pass if none is too long
         scale = np.minimum(1.0, max_norm / np.maximum(norms, 1e-12))
         grads *= scale[:, None].astype(grads.dtype)
     return norms
