@@ -6,7 +6,8 @@ Measures, as median / p10 / p90 over many repetitions after a warm-up:
     updates, minibatch sampling included) at the size of ``shared/bench`` (N = 4, observation
     12, batch 130, 2 x 64 hidden, float32: the reference the PyTorch scripts time) and at the
     shipped configuration's size;
-(b) one environment step for B = 1 and B = 256 environments (unicycle, 4 substeps);
+(b) one environment step for B = 1 and B = 256 environments (unicycle, 4 substeps, resets of
+    the ended environments included);
 (c) end-to-end training throughput: environment transitions per second of the training loop,
     updates included, at the shipped configuration.
 
@@ -59,7 +60,9 @@ def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 20, 
 
 
 def time_env(B: int, steps: int, seed: int = 0) -> dict:
-    """us per environment step of B unicycle environments."""
+    """us per environment step of B unicycle environments under random actions; the
+    environments whose episode ended (about 3.5 % a step: random actions collide) are reset
+    inside the timed step, as the training loop does."""
     rng = np.random.default_rng(seed)
     env = FormationEnv(config=EnvConfig(robot="unicycle"), n_envs=B)
     env.reset(rng)

@@ -278,8 +278,9 @@ class FormationEnv:
             self.q = clip_speed(self.q + accel * cfg.dt, sc.v_max)
             self.r, self.theta, _ = unicycle_step(self.r, self.theta, self.q, cfg.dt, cfg.off_axle,
                                                   sc.v_max, cfg.w_max, cfg.substeps)
-            self._heading = c, s_ = np.cos(self.theta), np.sin(self.theta)
-            self.p = np.stack([self.r[..., 0] + cfg.off_axle * c, self.r[..., 1] + cfg.off_axle * s_], -1)
+            # the off-axle point p = r + d (cos, sin)(theta); the cos and sin serve the observation too
+            self._heading = (np.cos(self.theta), np.sin(self.theta))
+            self.p = self.r + cfg.off_axle * np.stack(self._heading, -1)
             self.vel = (self.p - p_old) / cfg.dt
         # estimates mix with the reference of this step, then both advance by dt v^r together
         self.est = self.consensus.step(self.est, self.ref, sc.reference_velocity, cfg.dt,
