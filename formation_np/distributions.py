@@ -28,7 +28,7 @@ def clamp_log_std(raw: np.ndarray, lo: float = LOG_STD_MIN, hi: float = LOG_STD_
     """Clamp a raw log-std; returns ``(log_std, mask)``, mask = 1 where the gradient passes."""
     if not lo < hi:
         raise ValueError(f"need lo < hi, got lo={lo}, hi={hi}")
-    log_std = np.clip(raw, lo, hi)
+    log_std = np.minimum(np.maximum(raw, lo), hi)                  # np.clip, without its overhead
     return log_std, (raw == log_std)
 
 
