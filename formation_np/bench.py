@@ -11,6 +11,10 @@ Measures, as median / p10 / p90 over many repetitions after a warm-up:
 (c) end-to-end training throughput: environment transitions per second of the training loop,
     updates included, at the shipped configuration.
 
+``--phases`` times only the update at the reference size, stage by stage (sampling, approximators,
+their clipping + Adam, critic targets, critics, ..., soft updates), through ``MADDPG.update``'s
+``mark`` hook.
+
 One difference from ``shared/bench``: this project samples one minibatch for all agents (the
 same S transitions train every agent), the reference draws one per agent; the FLOPs are the same.
 """
@@ -37,9 +41,8 @@ def _stats(seconds, scale: float = 1e3) -> dict:
             "p90": float(np.percentile(a, 90))}
 
 
-def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 20, dtype="float32",
-                seed: int = 0) -> dict:
-    """ms per full update of 4 agents, from a 100,000-transition buffer of random data."""
+def _update_setup(obs_dim: int, batch: int, hidden, dtype, seed: int):
+    """A 4-agent learner and a 100,000-transition buffer of random data."""
     rng = np.random.default_rng(seed)
     cfg = preset("unicycle").replace(batch_size=batch, hidden=tuple(hidden), dtype=dtype)
     N, A = 4, 2
@@ -49,6 +52,13 @@ def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 20, 
         buf.add(rng.standard_normal((10_000, N, obs_dim)), rng.uniform(-1, 1, (10_000, N, A)),
                 -rng.random((10_000, N)), rng.standard_normal((10_000, N, obs_dim)),
                 (rng.random((10_000, N)) < 0.01).astype(float))
+    return agent, buf, rng
+
+
+def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 20, dtype="float32",
+                seed: int = 0) -> dict:
+    """ms per full update of 4 agents, from a 100,000-transition buffer of random data."""
+    agent, buf, rng = _update_setup(obs_dim, batch, hidden, dtype, seed)
     for _ in range(warmup):
         agent.update(buf.sample(batch, rng))
     times = []
@@ -57,6 +67,25 @@ def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 20, 
         agent.update(buf.sample(batch, rng))
         times.append(time.perf_counter() - t0)
     return _stats(times)
+
+
+def time_phases(obs_dim: int, batch: int, hidden, steps: int, dtype="float32", seed: int = 0) -> dict:
+    """us per stage of an update (sampling, approximators, critic targets, ... soft updates),
+    median over ``steps`` updates, through ``MADDPG.update``'s ``mark`` hook."""
+    agent, buf, rng = _update_setup(obs_dim, batch, hidden, dtype, seed)
+    times: dict = {}
+    for k in range(steps + 20):
+        last = [time.perf_counter()]
+
+        def mark(stage):
+            now = time.perf_counter()
+            if k >= 20:
+                times.setdefault(stage, []).append(now - last[0])
+            last[0] = now
+        b = buf.sample(batch, rng)
+        mark("sampling")
+        agent.update(b, mark)
+    return {stage: float(np.median(t)) * 1e6 for stage, t in times.items()}
 
 
 def time_env(B: int, steps: int, seed: int = 0) -> dict:
@@ -99,9 +128,22 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a rough number in seconds)")
     ap.add_argument("--blas-threads", type=int, default=None, help="BLAS threads (default as in training: 1)")
+    ap.add_argument("--phases", action="store_true",
+                    help="only the update at the reference size, stage by stage (us, medians)")
     args = ap.parse_args(argv)
     from formation_np.runtime import cli_default, get_threads
     cli_default(args.blas_threads)
+    if args.phases:
+        ph = time_phases(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"],
+                         60 if args.quick else 700)
+        total = sum(ph.values())
+        if args.json:
+            print_report({**{f"{k}_us": v for k, v in ph.items()}, "total_us": total}, True)
+        else:
+            for k, v in ph.items():
+                print(f"  {k:20s} {v:8.1f} us  {100 * v / total:5.1f} %")
+            print(f"  {'total':20s} {total:8.1f} us")
+        return 0
     n_up = 60 if args.quick else 300
     n_env = 200 if args.quick else 2000
     shipped = preset("unicycle")

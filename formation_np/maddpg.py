@@ -103,29 +103,41 @@ class MADDPG:
         return self._actions(net, obs).astype(np.float64)
 
     # ---- one update -----------------------------------------------------------------------
-    def update(self, batch: Batch) -> dict:
+    def update(self, batch: Batch, mark=None) -> dict:
         """One update of every agent on ``batch`` (steps 1-5 of the module docstring).
 
         Returns a dict of floats: "approx" (Eq. 12 loss), "critic" (Eq. 11), "actor" (-Q plus
         the action penalty), "q" (mean Q of the replayed actions) and "approx_error" (mean
         |mu^_i^j(o_j) - mu_j(o_j)| over the batch: how well agent i knows agent j).
+        ``mark``, if given, is called with the name of each stage as it ends ("approximators",
+        "adam_approximators" (clipping and Adam), "critic_targets", ...): a profiler's hook for
+        ``python -m formation_np.bench --phases``.
         """
+        mark = mark or (lambda stage: None)
         obs, act, rew, next_obs, done = self._as_batch(batch)
         out = {}
         if self.config.policy_estimation:
             out["approx"] = self.approx_loss(obs, act)                    # 1. Eq. (12)
+            mark("approximators")
             self._step("approx", out["approx"])
+            mark("adam_approximators")
         y = self.critic_target(next_obs, rew, done)                       # 2. Eq. (13)
+        mark("critic_targets")
         out["critic"], out["q"] = self.critic_loss(obs, act, y)           # 3. Eq. (11)
+        mark("critics")
         self._step("critics", out["critic"])
+        mark("adam_critics")
         out["actor"], a_new = self.actor_loss(obs, act)                   # 4. Eq. (10)
+        mark("actors")
         self._step("actors", out["actor"])
+        mark("adam_actors")
         if self.config.policy_estimation:
             err = np.abs(self._approx_mean - a_new[self.modelled].transpose(0, 2, 1))
             out["approx_error"] = float(err.sum()) / err.size
         for name in NETWORKS:                                             # 5. targets
             net = getattr(self, name)                                     # spent gradients = scratch
             soft_update(self.targets[name].params, net.params, self.config.tau, buf=net.grads)
+        mark("soft_updates")
         self.updates += 1
         return out
 

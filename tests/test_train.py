@@ -131,3 +131,11 @@ def test_keep_freed_memory_takes_on_glibc():
     from formation_np import runtime
     ok = runtime.keep_freed_memory()
     assert ok == (platform.system() == "Linux" and platform.libc_ver()[0] == "glibc")
+
+
+def test_bench_phases_cover_the_update_stage_by_stage():
+    from formation_np.bench import time_phases
+    ph = time_phases(12, 16, (8, 8), steps=3)
+    assert list(ph) == ["sampling", "approximators", "adam_approximators", "critic_targets",
+                        "critics", "adam_critics", "actors", "adam_actors", "soft_updates"]
+    assert all(v > 0 for v in ph.values())
