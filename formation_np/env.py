@@ -121,6 +121,10 @@ class FormationEnv:
     scenario : the task (starts, offsets, reference, graph, limits); default: the paper's
     config : the world's settings, :class:`formation_np.config.EnvConfig`
     n_envs : B, the number of environments stepped at once
+
+    The state (``p``, ``q``, ``vel``, ``r``, ``theta``, ``est``, ``ref``) is for reading: change it
+    through :meth:`set_state`, :meth:`reset` and :meth:`step`, which keep the quantities derived
+    from it (each frame's cos/sin, the desired positions, the last observation) in step.
     """
 
     def __init__(self, scenario: Scenario | None = None, config: EnvConfig | None = None,

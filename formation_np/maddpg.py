@@ -109,9 +109,10 @@ class MADDPG:
         Returns a dict of floats: "approx" (Eq. 12 loss), "critic" (Eq. 11), "actor" (-Q plus
         the action penalty), "q" (mean Q of the replayed actions) and "approx_error" (mean
         |mu^_i^j(o_j) - mu_j(o_j)| over the batch: how well agent i knows agent j).
-        ``mark``, if given, is called with the name of each stage as it ends ("approximators",
-        "adam_approximators" (clipping and Adam), "critic_targets", ...): a profiler's hook for
-        ``python -m formation_np.bench --phases``.
+        The networks' ``grads`` arrays serve as scratch once their step is taken: after an
+        update they hold no gradient. ``mark``, if given, is called with the name of each stage
+        as it ends ("approximators", "adam_approximators" (clipping and Adam), "critic_targets",
+        ...): a profiler's hook for ``python -m formation_np.bench --phases``.
         """
         mark = mark or (lambda stage: None)
         obs, act, rew, next_obs, done = self._as_batch(batch)
