@@ -11,6 +11,10 @@ Measures, as median / p10 / p90 over many repetitions after a warm-up:
 (c) end-to-end training throughput: environment transitions per second of the training loop,
     updates included, at the shipped configuration.
 
+(d) the update against the GEMM floor (:func:`floor_plan`, the 244 products of
+    ``shared/bench/numpy_floor.py``), in alternating blocks in one process: ``update_over_floor``
+    is the ratio of their medians, robust to the machine's drift.
+
 ``--phases`` times only the update at the reference size, stage by stage (sampling, approximators,
 their clipping + Adam, critic targets, critics, ..., soft updates), through ``MADDPG.update``'s
 ``mark`` hook.
@@ -88,6 +92,88 @@ def time_phases(obs_dim: int, batch: int, hidden, steps: int, dtype="float32", s
     return {stage: float(np.median(t)) * 1e6 for stage, t in times.items()}
 
 
+def floor_plan(dtype="float32", seed: int = 0, n_agents: int = 4, obs: int = 12, act: int = 2,
+               hidden: int = 64, batch: int = 130):
+    """The matrix products one update needs and nothing else: the GEMM floor of
+    ``shared/bench/numpy_floor.py`` rebuilt here (same 244 products, 122.5 MFLOP at the reference
+    size), so that it can be timed interleaved with our update in one process.
+
+    Per agent: 3 approximators forward (3 each) and backward (3 weight and 2 input gradients);
+    target approximators, target actor and target critic forward; the critic forward and
+    backward; the actor forward, the critic forward again, the critic's input gradients (the last
+    one only for the a_i rows) and the actor's backward. Returns ``[(A, B, C), ...]`` with C the
+    preallocated output of A @ B, and the FLOP count."""
+    rng = np.random.default_rng(seed)
+    dt = np.dtype(dtype)
+    crit_in = n_agents * (obs + act)
+    dims = {"actor": (obs, hidden, hidden, act), "critic": (crit_in, hidden, hidden, 1),
+            "approx": (obs, hidden, hidden, 2 * act)}
+    ops, flops = [], [0]
+    arr = lambda *shape: (rng.standard_normal(shape) * 0.1).astype(dt)
+
+    def gemm(a, b):
+        ops.append((a, b, np.empty((a.shape[0], b.shape[1]), dt)))
+        flops[0] += 2 * a.shape[0] * a.shape[1] * b.shape[1]
+
+    def net(kind):
+        d = dims[kind]
+        return [arr(d[l], d[l + 1]) for l in range(3)], d
+
+    def forward(W, d):
+        h = [arr(batch, w) for w in d]
+        for l in range(3):
+            gemm(h[l], W[l])
+        return h
+
+    def backward(W, h, d, weight_grads=True, first_rows=None):
+        g = [arr(batch, w) for w in d]
+        for l in (2, 1, 0):
+            if weight_grads:
+                gemm(h[l].T, g[l + 1])
+            if l > 0:
+                gemm(g[l + 1], W[l].T)
+            elif first_rows is not None:
+                gemm(g[1], W[0][first_rows].T)
+
+    for i in range(n_agents):
+        for _ in range(n_agents - 1):                                      # (a) approximators
+            W, d = net("approx")
+            backward(W, forward(W, d), d)
+        for _ in range(n_agents - 1):                                      # (b) critic target
+            forward(*net("approx"))
+        forward(*net("actor"))
+        forward(*net("critic"))
+        W, d = net("critic")                                               # (c) critic
+        backward(W, forward(W, d), d)
+        Wa, da = net("actor")                                              # (d) actor
+        ha = forward(Wa, da)
+        col = n_agents * obs + act * i
+        backward(W, forward(W, d), d, weight_grads=False, first_rows=slice(col, col + act))
+        backward(Wa, ha, da)
+    return ops, flops[0]
+
+
+def time_vs_floor(steps: int, block: int = 10, seed: int = 0) -> dict:
+    """Our update at the reference size and the GEMM floor, timed in alternating blocks of
+    ``block`` repetitions in one process, so that the machine's drift hits both alike.
+    Returns both medians (ms) and their ratio."""
+    agent, buf, rng = _update_setup(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"],
+                                    "float32", seed)
+    ops, _ = floor_plan()
+    run_floor = lambda: [a @ b for a, b, _ in ops]                     # plain a @ b, as the script
+    run_update = lambda: agent.update(buf.sample(REFERENCE["batch"], rng))
+    times = {"update": [], "floor": []}
+    for k in range(2 * (steps // block) + 2):
+        name, fn = ("update", run_update) if k % 2 == 0 else ("floor", run_floor)
+        for _ in range(block):
+            t0 = time.perf_counter()
+            fn()
+            if k >= 2:                                                     # one block each to warm up
+                times[name].append(time.perf_counter() - t0)
+    u, f = (float(np.median(times[n])) * 1e3 for n in ("update", "floor"))
+    return {"update_ms": u, "floor_ms": f, "ratio": u / f}
+
+
 def time_env(B: int, steps: int, seed: int = 0) -> dict:
     """us per environment step of B unicycle environments under random actions; the
     environments whose episode ended (about 3.5 % a step: random actions collide) are reset
@@ -152,6 +238,9 @@ def main(argv=None) -> int:
     say("timing the update step at the reference size ...")
     ref = time_update(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"], n_up)
     say(f"  {ref['median']:.2f} ms (p10 {ref['p10']:.2f}, p90 {ref['p90']:.2f})")
+    say("timing the update against the GEMM floor, interleaved ...")
+    vs = time_vs_floor(n_up)
+    say(f"  update {vs['update_ms']:.2f} ms, floor {vs['floor_ms']:.2f} ms: {vs['ratio']:.2f}x the floor")
     say("timing the update step at the shipped size ...")
     ship = time_update(ship_obs, shipped.batch_size, shipped.hidden, n_up, dtype=shipped.dtype)
     say(f"  {ship['median']:.2f} ms")
@@ -164,6 +253,8 @@ def main(argv=None) -> int:
     out = {
         "update_ms_median": ref["median"], "update_ms_p10": ref["p10"], "update_ms_p90": ref["p90"],
         "update_reference": {**REFERENCE, "hidden": list(REFERENCE["hidden"]), "dtype": "float32", "n_agents": 4},
+        "floor_ms_median": vs["floor_ms"], "update_ms_median_vs_floor": vs["update_ms"],
+        "update_over_floor": vs["ratio"],
         "update_ms_median_shipped": ship["median"], "update_ms_p10_shipped": ship["p10"],
         "update_ms_p90_shipped": ship["p90"],
         "obs_dim": ship_obs, "hidden": list(shipped.hidden), "batch": shipped.batch_size, "dtype": shipped.dtype,

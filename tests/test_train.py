@@ -119,6 +119,7 @@ def test_bench_quick_json_reports_every_key():
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
     for key in ("update_ms_median", "update_ms_p10", "update_ms_p90", "update_ms_median_shipped", "obs_dim",
+                "floor_ms_median", "update_over_floor",
                 "hidden", "batch", "dtype", "env_step_us_b1", "env_agent_steps_per_s_b256", "train_env_steps_per_s"):
         assert key in d, key
     assert 0 < d["update_ms_p10"] <= d["update_ms_median"] <= d["update_ms_p90"]
@@ -139,3 +140,15 @@ def test_bench_phases_cover_the_update_stage_by_stage():
     assert list(ph) == ["sampling", "approximators", "adam_approximators", "critic_targets",
                         "critics", "adam_critics", "actors", "adam_actors", "soft_updates"]
     assert all(v > 0 for v in ph.values())
+
+
+def test_floor_plan_counts_the_reference_gemms():
+    """61 products per agent: approximators 3 x (3 + 3 + 2), targets 3 x 3 + 3 + 3, critic 3 + 5,
+    actor path 3 + 3 + 3 + 5; 122.47 MFLOP at the reference size, as shared/bench states."""
+    from formation_np.bench import floor_plan, time_vs_floor
+    ops, flops = floor_plan()
+    assert len(ops) == 4 * 61 == 244
+    assert abs(flops / 1e6 - 122.47) < 0.01
+    assert all(a.shape[1] == b.shape[0] and c.shape == (a.shape[0], b.shape[1]) for a, b, c in ops)
+    r = time_vs_floor(4, block=2)
+    assert r["update_ms"] > 0 and r["floor_ms"] > 0 and r["ratio"] == r["update_ms"] / r["floor_ms"]
