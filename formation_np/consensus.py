@@ -67,8 +67,8 @@ def adjacency(n: int, edges) -> np.ndarray:
 
 
 def laplacian(A: np.ndarray) -> np.ndarray:
-    """L = D - A of a symmetric adjacency matrix."""
-    return np.diag(A.sum(1)) - A
+    """L = D - A of a symmetric adjacency matrix (N, N), or of a stack of them (B, N, N)."""
+    return A.sum(-1)[..., None] * np.eye(A.shape[-1]) - A
 
 
 def components(A: np.ndarray) -> list[set[int]]:
@@ -137,10 +137,6 @@ class Consensus:
                              f"eps < 2 / lambda_max = {2.0 / lam_max:.4f}")
 
     @cached_property
-    def _pinned(self) -> bool:
-        return self.pinned
-
-    @cached_property
     def _leaders(self) -> list[int]:
         return [int(i) for i in np.flatnonzero(self.gains)]
 
@@ -149,7 +145,7 @@ class Consensus:
         """W = I - eps (L + G): one step of the estimates' error, e <- W e."""
         return np.eye(len(self.A)) - self.eps * self.matrix
 
-    @property
+    @cached_property
     def pinned(self) -> bool:
         """True if some agent sees the reference (pinned consensus), False for average consensus."""
         return bool(np.any(self.gains > 0))
@@ -199,10 +195,9 @@ class Consensus:
         else:
             if links.shape != (B, n, n):
                 raise ValueError(f"links must have shape (B, {n}, {n}), got {links.shape}")
-            A = self.A * links
-            W = np.eye(n) - self.eps * (A.sum(-1)[..., None] * np.eye(n) - A + np.diag(self.gains))
+            W = np.eye(n) - self.eps * (laplacian(self.A * links) + np.diag(self.gains))
             z = (W @ z.transpose(2, 0, 1)).transpose(1, 2, 0)                 # (B, N, N) W_b
-        if self._pinned:
+        if self.pinned:
             if reference is None:
                 raise ValueError("a pinned consensus needs the reference (B, 3) or (3,)")
             ref = np.broadcast_to(np.asarray(reference, float), (B, 3))

@@ -219,7 +219,8 @@ class FormationEnv:
         sc, d = self.scenario, self.config.off_axle
         self.p[idx] = p
         self.theta[idx] = theta
-        self.r[idx] = p - d * heading_vector(theta)
+        heading = heading_vector(theta)
+        self.r[idx] = p - d * heading
         self.q[idx] = 0.0
         self.vel[idx] = 0.0
         self.t[idx] = 0
@@ -230,7 +231,7 @@ class FormationEnv:
             self.est[idx] = np.concatenate([p, theta[..., None]], -1)
             if self.consensus.pinned:
                 self.est[idx[:, None], np.flatnonzero(self.consensus.gains)] = sc.reference
-        self._heading[0][idx], self._heading[1][idx] = np.cos(theta), np.sin(theta)
+        self._heading[0][idx], self._heading[1][idx] = heading[..., 0], heading[..., 1]
         self._set_frame(idx)
         self.prev_nearest[idx] = nearest_distances(self.p[idx])
 

@@ -45,12 +45,13 @@ def off_axle_jacobian(theta: np.ndarray, d: float) -> np.ndarray:
     return np.stack([np.stack([c, -d * s], -1), np.stack([s, d * c], -1)], -2)
 
 
-def commands_from_velocity(theta, q, d: float):
+def commands_from_velocity(theta, q, d: float, cs=None):
     """(v, w) = M(theta) q: the commands that move the off-axle point with velocity q.
 
-    theta : (...,) rad;  q : (..., 2) m/s.  Returns v (...,) m/s and w (...,) rad/s.
+    theta : (...,) rad;  q : (..., 2) m/s;  cs : optional (cos theta, sin theta) instead of
+    theta.  Returns v (...,) m/s and w (...,) rad/s.
     """
-    c, s = np.cos(theta), np.sin(theta)
+    c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
     v = c * q[..., 0] + s * q[..., 1]
     w = (-s * q[..., 0] + c * q[..., 1]) / d
     return v, w
@@ -87,12 +88,11 @@ def unicycle_step(r, theta, q, dt: float, d: float, v_max: float, w_max: float,
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
     h = dt / substeps
     rx, ry = np.array(r[..., 0], dtype=float), np.array(r[..., 1], dtype=float)
-    qx, qy = np.array(q[..., 0], dtype=float), np.array(q[..., 1], dtype=float)
+    q = np.asarray(q, dtype=float)
     theta = np.array(theta, dtype=float)
     c, s = np.cos(theta), np.sin(theta)
     for _ in range(int(substeps)):
-        v = c * qx + s * qy                                  # (v, w) = M(theta) q
-        w = (c * qy - s * qx) / d
+        v, w = commands_from_velocity(None, q, d, cs=(c, s))
         v = np.minimum(np.maximum(v, -v_max), v_max)        # clip (np.clip is 3x slower here)
         w = np.minimum(np.maximum(w, -w_max), w_max)
         # the middle and the end of the sub-interval are headings theta + e and theta + 2e,

@@ -47,7 +47,8 @@ class ReplayBuffer:
         self.capacity = C
         self._fields = (("obs", (N, O)), ("act", (N, A)), ("rew", (N,)), ("next_obs", (N, O)),
                         ("done", (N,)))
-        self.rows = np.zeros((C, 2 * N * O + N * A + 2 * N), dtype)
+        self._widths = [int(np.prod(tail)) for _, tail in self._fields]
+        self.rows = np.zeros((C, sum(self._widths)), dtype)
         for name, view in zip(("obs", "act", "rew", "next_obs", "done"), self._split(self.rows)):
             setattr(self, name, view)
         self.ptr = 0
@@ -56,8 +57,7 @@ class ReplayBuffer:
     def _split(self, rows: np.ndarray):
         """Views (obs, act, rew, next_obs, done) of a (M, F) block of rows."""
         out, off = [], 0
-        for _, tail in self._fields:
-            width = tail[0] * (tail[1] if len(tail) > 1 else 1)
+        for (_, tail), width in zip(self._fields, self._widths):
             out.append(rows[:, off:off + width].reshape(len(rows), *tail))
             off += width
         return out

@@ -154,3 +154,12 @@ def test_rotate_equals_rotation_matrix(theta, seed):
     v = np.random.default_rng(seed).standard_normal((3, 4, 2))
     th = np.full((3, 4), theta)
     np.testing.assert_allclose(rotate(v, th), np.einsum("bnij,bnj->bni", rotation(th), v), atol=1e-12)
+
+
+def test_laplacian_of_a_stack_is_the_stack_of_laplacians():
+    rng = np.random.default_rng(0)
+    A = np.triu(rng.random((3, 5, 5)) < 0.5, 1).astype(float)
+    A = A + A.transpose(0, 2, 1)
+    L = laplacian(A)
+    for b in range(3):
+        np.testing.assert_array_equal(L[b], np.diag(A[b].sum(1)) - A[b])

@@ -260,3 +260,9 @@ def test_reset_of_some_environments_returns_the_fresh_observation(robot):
     np.testing.assert_array_equal(stepped, kept)
     np.testing.assert_allclose(obs, env.observe(), atol=1e-12)
     assert not np.allclose(obs[mask], kept[mask]) and np.array_equal(obs[~mask], kept[~mask])
+
+
+def test_nearest_distances_equal_the_pair_distance_minimum():
+    from formation_np.env import nearest_distances, pair_distances
+    p = random_positions(RNG(5), 7, 5, min_separation=0.1)
+    np.testing.assert_allclose(nearest_distances(p), pair_distances(p).min(-1), rtol=1e-13)
