@@ -22,6 +22,8 @@ Shapes: S batch, N agents, O observation, A action; critic input D = N (O + A), 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from formation_np.config import TrainConfig
@@ -76,7 +78,8 @@ class MADDPG:
                 slot[i, j] = N + i * (N - 1) + m if cfg.policy_estimation else j
         self.slot = slot
         # critic i's input columns that hold its own action a_i (for dQ_i/da_i, Eq. 10)
-        self._own_action_cols = N * O + A * np.arange(N)[:, None] + np.arange(A)
+        self._agents = np.arange(N)
+        self._own_action_cols = N * O + A * self._agents[:, None] + np.arange(A)
         self.updates = 0
 
     # ---- acting ---------------------------------------------------------------------------
@@ -168,13 +171,14 @@ class MADDPG:
 
         Per approximator: L = -mean_S [log N(a_j; tanh(m), exp(ls)^2) + lambda H]."""
         A, lam = self.A, self.config.entropy_weight
-        xo = obs[:, self.modelled].transpose(1, 0, 2)                     # (N(N-1), S, O)
+        # np.take rather than obs[:, modelled]: the same gather, 2x faster in NumPy 2.x
+        xo = np.take(obs, self.modelled, axis=1).transpose(1, 0, 2)        # (N(N-1), S, O)
         o, cache = self.approx.forward(xo)                                # (N(N-1), S, 2A)
         S = o.shape[1]
         # the Gaussian's arithmetic runs on (N(N-1), A, S) blocks: on (.., S, A) slices NumPy
         # pays its per-row overhead every A = 2 numbers (measured 2.3x slower)
         oT = np.ascontiguousarray(o.transpose(0, 2, 1))                   # (N(N-1), 2A, S)
-        target = act[:, self.modelled].transpose(1, 2, 0)                 # (N(N-1), A, S)
+        target = np.take(act, self.modelled, axis=1).transpose(1, 2, 0)    # (N(N-1), A, S)
         self._approx_mean = mean = np.tanh(oT[:, :A])
         log_std, mask = clamp_log_std(oT[:, A:])
         log_p, dmean, dls = gaussian_log_prob_and_grads(target, mean, log_std, axis=1)
@@ -198,9 +202,10 @@ class MADDPG:
         a_next = np.tanh(t["actors"](next_obs.transpose(1, 0, 2)))         # (N, S, A)
         if cfg.policy_estimation:
             # tanh of the whole contiguous output, then the mean columns: faster than on the slice
-            m_next = np.tanh(t["approx"](next_obs[:, self.modelled].transpose(1, 0, 2)))[..., :A]
+            x_next = np.take(next_obs, self.modelled, axis=1).transpose(1, 0, 2)
+            m_next = np.tanh(t["approx"](x_next))[..., :A]
             a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
-        a2 = a_next[self.slot].transpose(0, 2, 1, 3)                       # (N, S, N, A)
+        a2 = np.take(a_next, self.slot, axis=0).transpose(0, 2, 1, 3)      # (N, S, N, A)
         q2 = t["critics"](self._critic_input(next_obs, a2))                # (N, S, 1)
         # contiguous (N, S, 1) copies: NumPy is slow on the strided transposes of (S, N) slices
         r = np.ascontiguousarray(rew.T)[..., None]
@@ -231,7 +236,7 @@ class MADDPG:
         u, cache_a = self.actors.forward(obs.transpose(1, 0, 2))           # (N, S, A)
         a_new = np.tanh(u)
         x = self._critic_input(obs, act)
-        own = np.arange(N)
+        own = self._agents
         x[..., N * O:].reshape(N, S, N, A)[own, :, own] = a_new            # critic i's a_i slot
         qa, cache_q = self.critics.forward(x)
         reg = cfg.action_reg / (S * A)
@@ -246,7 +251,7 @@ class MADDPG:
 
     def _step(self, name: str, loss: float) -> None:
         """Clip each network's gradient, check the loss, take one Adam step."""
-        if not np.isfinite(loss):
+        if not math.isfinite(loss):
             raise NonFiniteLossError(f"the {name} loss became {loss} at update {self.updates}; "
                                      "training stopped (lower the learning rates or check the rewards)")
         net = getattr(self, name)

@@ -4,6 +4,8 @@ All three work on the flat ``(K, P)`` parameter blocks of :class:`formation_np.n
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -69,7 +71,7 @@ class Adam:
         np.multiply(grad, grad, out=buf)
         V *= f(self.b2)
         V += buf
-        c = np.sqrt((1 - self.b2 ** self.t) / (1 - self.b2))
+        c = math.sqrt((1 - self.b2 ** self.t) / (1 - self.b2))
         np.sqrt(V, out=buf)
         buf += f(self.eps * c)
         np.divide(M, buf, out=buf)
@@ -122,7 +124,7 @@ def clip_grad_norm(grads: np.ndarray, max_norm: float) -> np.ndarray:
         raise ValueError(f"grads must have shape (K, P), got {grads.shape}")
     # row-wise dot products as one batched matmul (BLAS): 2x faster than einsum here
     norms = np.sqrt((grads[:, None, :] @ grads[:, :, None]).reshape(-1))
-    if np.isfinite(max_norm) and norms.max() > max_norm:       # skip the pass if none is too long
+    if math.isfinite(max_norm) and norms.max() > max_norm:       # skip the pass if none is too long
         scale = np.minimum(1.0, max_norm / np.maximum(norms, 1e-12))
         grads *= scale[:, None].astype(grads.dtype)
     return norms

@@ -101,4 +101,4 @@ class ReplayBuffer:
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         idx = rng.integers(0, self.size, int(batch_size))
-        return Batch(*self._split(self.rows[idx]))
+        return Batch(*self._split(np.take(self.rows, idx, axis=0)))     # = rows[idx], 2x faster
