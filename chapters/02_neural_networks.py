@@ -51,6 +51,26 @@ obs = rng.standard_normal((4, 32, 16))
 print("actions:", actors(obs).shape)
 
 # %% [markdown]
+# ## The bias trick
+# Each layer's bias is stored as one more row under its weights, so `net.layers[l]` is the
+# matrix $[W_l; b_l]$ of shape $(K, \text{in} + 1, \text{out})$, and every activation that feeds
+# a layer carries a trailing column of ones. Then one product does both jobs,
+#
+# $$[h, 1] \begin{bmatrix} W \\ b \end{bmatrix} = h W + b, \qquad
+# [h, 1]^\top \delta = \begin{bmatrix} h^\top \delta \\ \textstyle\sum_B \delta \end{bmatrix}
+# = \begin{bmatrix} \partial L / \partial W \\ \partial L / \partial b \end{bmatrix},$$
+#
+# and no separate pass over the activations adds the bias or sums its gradient (6 % of an
+# update, measured in `benchmarks/README.md`). That is why the cache entries of `forward` are
+# one column wider than the layers' widths.
+
+# %%
+h = rng.standard_normal((4, 32, 16))
+with_ones = np.concatenate([h, np.ones((4, 32, 1))], axis=2)
+print("[W; b]:", actors.layers[0].shape, "| cache[0]:", actors.forward(h)[1][0].shape)
+assert np.allclose(with_ones @ actors.layers[0], h @ actors.weights[0] + actors.biases[0])
+
+# %% [markdown]
 # ## The gradient check
 # Trust no hand-written gradient until it matches central finite differences in float64:
 # $\partial f/\partial x_k \approx (f(x + h e_k) - f(x - h e_k)) / 2h$, error $O(h^2)$.

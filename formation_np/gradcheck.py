@@ -36,7 +36,7 @@ def min_abs_preactivation(net, cache) -> float:
     """Smallest |z| over every layer's pre-activations: a ReLU kink closer than the FD step to
     some z spoils the check (the function is not differentiable there)."""
     out = np.inf
-    for l in range(len(net.weights)):
-        z = cache[l] @ net.weights[l] + net.biases[l]
+    for l in range(len(net.layers)):
+        z = cache[l] @ net.layers[l]                  # [h, 1] @ [W; b], see formation_np.nn
         out = min(out, float(np.abs(z).min()))
     return out

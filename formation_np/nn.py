@@ -17,6 +17,12 @@ All parameters of a stack live in one array ``params`` of shape ``(K, P)``: row 
 ``grads`` mirrors it. One flat block makes Adam, gradient clipping per network, soft target
 updates and checkpoints each a single array operation.
 
+The bias trick: each layer's weights are stored with its bias as one more row, so
+``layers[l] = [W_l; b_l]`` of shape ``(K, in + 1, out)`` is a view too, and every activation that
+feeds a layer carries a trailing column of ones. Then ``z = [h, 1] @ [W; b] = h @ W + b`` is one
+matrix product, and so is ``[dW; db] = [h, 1]^T @ dz`` (the ones row sums dz over the batch):
+no separate pass over the activations adds the bias or sums its gradient.
+
 Shapes use B (batch), K (stacked networks), and ``sizes = (in, h_1, ..., out)``.
 """
 from __future__ import annotations
@@ -38,12 +44,17 @@ def activate(name: str, z: np.ndarray, out: np.ndarray | None = None) -> np.ndar
 def activation_grad(name: str, h: np.ndarray, dh: np.ndarray, inplace: bool = False) -> np.ndarray:
     """Back-propagate ``dh`` through activation ``name`` whose *output* was ``h``.
 
-    relu'(z) = 1[h > 0], tanh'(z) = 1 - h^2, identity' = 1. Returns dz, same shape as h;
-    ``inplace=True`` overwrites ``dh`` (only for a temporary the caller owns).
+    relu'(z) = 1[h > 0], tanh'(z) = 1 - h^2, identity' = 1. Returns dz, same shape as dh;
+    ``inplace=True`` overwrites ``dh`` (only for a temporary the caller owns). ``h`` may have
+    more columns than ``dh`` (a cache entry of :meth:`MLP.forward` with its ones column): only
+    its first ``dh.shape[-1]`` count.
     """
+    n = dh.shape[-1]
     if name == "relu":
-        return np.multiply(dh, h > 0, out=dh if inplace else None)
+        # compare all of h, then take n columns: 1.7x faster than comparing a strided slice
+        return np.multiply(dh, (h > 0)[..., :n], out=dh if inplace else None)
     if name == "tanh":
+        h = h[..., :n]
         return dh * (1.0 - h * h)
     return dh
 
@@ -107,8 +118,8 @@ class MLP:
         self.acts = [hidden] * (len(sizes) - 2) + [output]
         self.params = np.zeros((self.K, self.n_params_per_net), dtype)
         self.grads = np.zeros_like(self.params)
-        self.weights, self.biases = self._views(self.params)
-        self.dweights, self.dbiases = self._views(self.grads)
+        self.layers, self.weights, self.biases = self._views(self.params)
+        self.dlayers, self.dweights, self.dbiases = self._views(self.grads)
         for l, (W, b) in enumerate(zip(self.weights, self.biases)):
             last = l == len(self.weights) - 1
             lim = final_init if last else 1.0 / np.sqrt(sizes[l])
@@ -122,16 +133,15 @@ class MLP:
         return sum(i * o + o for i, o in zip(self.sizes[:-1], self.sizes[1:]))
 
     def _views(self, flat: np.ndarray):
-        """Views ``W_l (K, in, out)`` and ``b_l (K, 1, out)`` into a flat ``(K, P)`` block."""
-        Ws, bs, off = [], [], 0
+        """Views ``[W_l; b_l] (K, in + 1, out)`` into a flat ``(K, P)`` block, and within them
+        ``W_l (K, in, out)`` and ``b_l (K, 1, out)``. Returns (layers, weights, biases)."""
+        Ls, off = [], 0
         for i, o in zip(self.sizes[:-1], self.sizes[1:]):
-            Ws.append(flat[:, off:off + i * o].reshape(self.K, i, o))
-            off += i * o
-            bs.append(flat[:, off:off + o].reshape(self.K, 1, o))
-            off += o
+            Ls.append(flat[:, off:off + (i + 1) * o].reshape(self.K, i + 1, o))
+            off += (i + 1) * o
         # reshape must not copy, or the views would silently stop aliasing `flat`
-        assert all(np.shares_memory(a, flat) for a in Ws + bs)
-        return Ws, bs
+        assert all(np.shares_memory(L, flat) for L in Ls)
+        return Ls, [L[:, :-1] for L in Ls], [L[:, -1:] for L in Ls]
 
     def copy(self) -> "MLP":
         """An independent network with the same shape and parameters (e.g. a target network)."""
@@ -139,8 +149,8 @@ class MLP:
         new.__dict__.update(self.__dict__)
         new.params = self.params.copy()
         new.grads = np.zeros_like(self.params)
-        new.weights, new.biases = new._views(new.params)
-        new.dweights, new.dbiases = new._views(new.grads)
+        new.layers, new.weights, new.biases = new._views(new.params)
+        new.dlayers, new.dweights, new.dbiases = new._views(new.grads)
         return new
 
     # ---- forward / backward -------------------------------------------------------------
@@ -166,15 +176,31 @@ class MLP:
         Returns
         -------
         y : (K, B, out) array, or (B, out) for a 2-D input
-        cache : list of the layer outputs ``[h_0 = x, h_1, ..., h_L = y]`` (3-D), for backward
+        cache : list of the layer outputs ``[h_0 = x, h_1, ..., h_L = y]`` (3-D), for backward;
+            every entry but the last carries a trailing column of ones (the bias trick), so
+            ``cache[l][..., :-1]`` is the activation h_l itself
         """
         squeeze = x.ndim == 2
-        h = self._check_input(x)
+        x = self._check_input(x)
+        K, B, n = x.shape
+        h = np.empty((K, B, n + 1), self.dtype)
+        h[..., :n] = x
+        h[..., n] = 1.0
         cache = [h]
-        for W, b, act in zip(self.weights, self.biases, self.acts):
-            z = h @ W
-            z += b                                   # in place: one array per layer, no copies
-            h = activate(act, z, out=z)
+        last = len(self.layers) - 1
+        for l, (Wb, act) in enumerate(zip(self.layers, self.acts)):
+            if l == last:
+                h = activate(act, h @ Wb, out=None)
+            else:
+                # the product lands in the first `out` columns of a buffer whose last is ones
+                o = Wb.shape[2]
+                h = np.empty((K, B, o + 1), self.dtype)
+                z = np.matmul(cache[-1], Wb, out=h[..., :o])
+                h[..., o] = 1.0
+                # relu and identity keep the ones (relu(1) = 1), so they take one contiguous
+                # pass over the whole buffer; tanh(1) != 1 takes the product's columns only
+                part = z if act == "tanh" else h
+                activate(act, part, out=part)
             cache.append(h)
         return (h[0] if squeeze else h), cache
 
@@ -214,18 +240,15 @@ class MLP:
             if cols.size and not (0 <= cols.min() and cols.max() < self.sizes[0]):
                 raise ValueError(f"input_grad columns must lie in [0, {self.sizes[0]})")
         last = len(self.weights) - 1
-        # the bias gradient sum_B dz as a matmul with ones: BLAS beats a strided reduction 4x
-        ones = np.ones((1, dh.shape[1]), dh.dtype)
         for l in range(last, -1, -1):
             # below the top layer dh is our own temporary, so the activation's mask applies in place
             dz = activation_grad(self.acts[l], cache[l + 1], dh, inplace=l < last)
             if param_grads:
+                # [dW; db] = [h, 1]^T @ dz in one product (the module docstring's bias trick)
                 if accumulate:
-                    self.dweights[l] += cache[l].swapaxes(1, 2) @ dz
-                    self.dbiases[l] += ones @ dz
+                    self.dlayers[l] += cache[l].swapaxes(1, 2) @ dz
                 else:
-                    np.matmul(cache[l].swapaxes(1, 2), dz, out=self.dweights[l])
-                    np.matmul(ones, dz, out=self.dbiases[l])
+                    np.matmul(cache[l].swapaxes(1, 2), dz, out=self.dlayers[l])
             if l == 0 and cols is not None:
                 # only the wanted rows of W_0 (K, m, out) enter the last product
                 dh = _times_transpose(dz, np.take_along_axis(self.weights[0], cols[:, :, None], 1))

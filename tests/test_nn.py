@@ -121,6 +121,28 @@ def test_views_alias_flat_params_and_copy_is_independent():
     assert not tgt.params.any() and not tgt.weights[0].any()
 
 
+@pytest.mark.parametrize("hidden", ACTIVATIONS)
+def test_bias_trick_layers_and_cache(hidden):
+    """layers[l] = [W_l; b_l] aliases params; every cache entry but the last carries a ones
+    column (tanh must not be applied to it), and the forward equals h @ W + b layer by layer."""
+    rng = np.random.default_rng(3)
+    net = MLP((3, 5, 4, 2), K=2, hidden=hidden, output="tanh", rng=rng, final_init=0.5)
+    for L, W, b in zip(net.layers, net.weights, net.biases):
+        assert np.shares_memory(L, net.params) and L.shape == (2, W.shape[1] + 1, W.shape[2])
+        np.testing.assert_array_equal(L[:, :-1], W)
+        np.testing.assert_array_equal(L[:, -1:], b)
+    x = rng.standard_normal((2, 6, 3))
+    y, cache = net.forward(x)
+    h = x
+    for l, act in enumerate(net.acts):
+        np.testing.assert_array_equal(cache[l][..., :-1], h)
+        np.testing.assert_array_equal(cache[l][..., -1], 1.0)
+        z = h @ net.weights[l] + net.biases[l]
+        h = {"relu": np.maximum(z, 0), "tanh": np.tanh(z), "identity": z}[act]
+    np.testing.assert_allclose(y, h, rtol=1e-12, atol=1e-12)
+    assert cache[-1] is y
+
+
 def test_float32_follows():
     net = MLP((3, 4, 2), rng=np.random.default_rng(0), dtype=np.float32)
     y = net(np.ones((5, 3), np.float32))
