@@ -27,15 +27,27 @@ Shapes use B (batch), K (stacked networks), and ``sizes = (in, h_1, ..., out)``.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 ACTIVATIONS = ("relu", "tanh", "identity")
 
 
+@lru_cache(maxsize=32)
+def _zeros(shape: tuple, dtype) -> np.ndarray:
+    """A read-only block of zeros, made once per shape."""
+    z = np.zeros(shape, dtype)
+    z.flags.writeable = False
+    return z
+
+
 def activate(name: str, z: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Apply activation ``name`` to pre-activations ``z`` (any shape); ``out=z`` works in place."""
     if name == "relu":
-        return np.maximum(z, 0.0, out=out)
+        # max(z, 0) against a zeros block of one network's (B, width), broadcast over the stack:
+        # NumPy's maximum with a scalar takes a 2x slower loop than with an array (float32)
+        return np.maximum(z, _zeros(z.shape[-2:], z.dtype) if z.ndim >= 2 else 0.0, out=out)
     if name == "tanh":
         return np.tanh(z, out=out)
     return z
