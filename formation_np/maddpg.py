@@ -156,14 +156,14 @@ class MADDPG:
         return obs, act, rew, next_obs, done
 
     def _critic_input(self, obs: np.ndarray, acts: np.ndarray) -> np.ndarray:
-        """[o_1 .. o_N, a_1 .. a_N] for each critic: obs (S, N, O) shared by all; acts either
+        """[o_1 .. o_N, a_1 .. a_N, 1] for each critic: obs (S, N, O) shared by all; acts either
         (S, N, A), the same actions for every critic, or (N, S, N, A), critic i's own view of
-        them -> (N, S, D)."""
+        them -> (N, S, D + 1), with the ones column of ``MLP.forward(x, has_ones=True)``."""
         N, S = self.N, obs.shape[0]
         NO = N * self.O
-        x = np.empty((N, S, NO + N * self.A), obs.dtype)
+        x = self.critics.input_buffer(S)
         x[..., :NO] = obs.reshape(S, NO)
-        x[..., NO:].reshape(N, S, N, self.A)[...] = acts
+        x[..., NO:-1].reshape(N, S, N, self.A)[...] = acts
         return x
 
     def approx_loss(self, obs: np.ndarray, act: np.ndarray) -> float:
@@ -206,7 +206,7 @@ class MADDPG:
             m_next = np.tanh(t["approx"](x_next))[..., :A]
             a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
         a2 = np.take(a_next, self.slot, axis=0).transpose(0, 2, 1, 3)      # (N, S, N, A)
-        q2 = t["critics"](self._critic_input(next_obs, a2))                # (N, S, 1)
+        q2 = t["critics"](self._critic_input(next_obs, a2), has_ones=True)  # (N, S, 1)
         # contiguous (N, S, 1) copies: NumPy is slow on the strided transposes of (S, N) slices
         r = np.ascontiguousarray(rew.T)[..., None]
         r *= cfg.reward_scale
@@ -221,7 +221,7 @@ class MADDPG:
     def critic_loss(self, obs: np.ndarray, act: np.ndarray, y: np.ndarray):
         """Eq. (11), summed over the N critics; leaves its gradient in ``critics.grads``.
         Returns (loss, mean Q)."""
-        q, cache = self.critics.forward(self._critic_input(obs, act))
+        q, cache = self.critics.forward(self._critic_input(obs, act), has_ones=True)
         loss, dq = mse(q, y)
         self.critics.backward(cache, dq, input_grad=False)
         return loss, float(q.sum()) / q.size
@@ -237,8 +237,8 @@ class MADDPG:
         a_new = np.tanh(u)
         x = self._critic_input(obs, act)
         own = self._agents
-        x[..., N * O:].reshape(N, S, N, A)[own, :, own] = a_new            # critic i's a_i slot
-        qa, cache_q = self.critics.forward(x)
+        x[..., N * O:-1].reshape(N, S, N, A)[own, :, own] = a_new          # critic i's a_i slot
+        qa, cache_q = self.critics.forward(x, has_ones=True)
         reg = cfg.action_reg / (S * A)
         loss = float(-qa.sum() / S + reg * np.vdot(u, u))
         # dLoss/da_i: only the A input columns of a_i in critic i

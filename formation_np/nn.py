@@ -178,12 +178,15 @@ class MLP:
             raise ValueError(f"{name} must have shape {expect}, got {x.shape}")
         return x
 
-    def forward(self, x: np.ndarray):
+    def forward(self, x: np.ndarray, *, has_ones: bool = False):
         """Evaluate every network of the stack.
 
         Parameters
         ----------
         x : (K, B, in) array, or (B, in) when K == 1
+        has_ones : x is (K, B, in + 1) and already carries the trailing column of ones (a caller
+            that assembles its input anyway saves the copy into ``cache[0]``; see
+            :meth:`input_buffer`)
 
         Returns
         -------
@@ -193,11 +196,15 @@ class MLP:
             ``cache[l][..., :-1]`` is the activation h_l itself
         """
         squeeze = x.ndim == 2
-        x = self._check_input(x)
-        K, B, n = x.shape
-        h = np.empty((K, B, n + 1), self.dtype)
-        h[..., :n] = x
-        h[..., n] = 1.0
+        if has_ones:
+            h = self._check_input(x, width=self.sizes[0] + 1)
+            if h.dtype != self.dtype:
+                raise TypeError(f"x with has_ones must have the networks' dtype {self.dtype}, got {h.dtype}")
+        else:
+            x = self._check_input(x)
+            h = self.input_buffer(x.shape[1])
+            h[..., :-1] = x
+        K, B = h.shape[:2]
         cache = [h]
         last = len(self.layers) - 1
         for l, (Wb, act) in enumerate(zip(self.layers, self.acts)):
@@ -216,9 +223,16 @@ class MLP:
             cache.append(h)
         return (h[0] if squeeze else h), cache
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        """Forward pass without keeping the cache."""
-        return self.forward(x)[0]
+    def __call__(self, x: np.ndarray, *, has_ones: bool = False) -> np.ndarray:
+        """Forward pass, returning only the output."""
+        return self.forward(x, has_ones=has_ones)[0]
+
+    def input_buffer(self, B: int) -> np.ndarray:
+        """An input (K, B, in + 1) for ``forward(x, has_ones=True)``: the ones column set, the
+        first ``in`` columns for the caller to fill."""
+        h = np.empty((self.K, B, self.sizes[0] + 1), self.dtype)
+        h[..., -1] = 1.0
+        return h
 
     def backward(self, cache, dy: np.ndarray, *, param_grads: bool = True,
                  input_grad: bool = True, accumulate: bool = False):
@@ -263,7 +277,8 @@ class MLP:
                     np.matmul(cache[l].swapaxes(1, 2), dz, out=self.dlayers[l])
             if l == 0 and cols is not None:
                 # only the wanted rows of W_0 (K, m, out) enter the last product
-                dh = _times_transpose(dz, np.take_along_axis(self.weights[0], cols[:, :, None], 1))
+                rows = self.weights[0][np.arange(self.K)[:, None], cols]         # (K, m, out)
+                dh = _times_transpose(dz, rows)
                 break
             if l == 0 and not input_grad:
                 return None

@@ -143,6 +143,20 @@ def test_bias_trick_layers_and_cache(hidden):
     assert cache[-1] is y
 
 
+def test_input_buffer_with_ones_gives_the_same_forward():
+    net = MLP((3, 5, 2), K=2, rng=np.random.default_rng(4), final_init=0.5)
+    x = np.random.default_rng(5).standard_normal((2, 6, 3))
+    buf = net.input_buffer(6)
+    assert buf.shape == (2, 6, 4) and (buf[..., -1] == 1.0).all()
+    buf[..., :-1] = x
+    np.testing.assert_array_equal(net.forward(buf, has_ones=True)[0], net.forward(x)[0])
+    assert net.forward(buf, has_ones=True)[1][0] is buf
+    with pytest.raises(ValueError, match=r"\(K=2, B, 4\)"):
+        net.forward(x, has_ones=True)
+    with pytest.raises(TypeError, match="dtype"):
+        net.forward(buf.astype(np.float32), has_ones=True)
+
+
 def test_float32_follows():
     net = MLP((3, 4, 2), rng=np.random.default_rng(0), dtype=np.float32)
     y = net(np.ones((5, 3), np.float32))
