@@ -136,7 +136,8 @@ class MADDPG:
         self._step("actors", out["actor"])
         mark("adam_actors")
         if self.config.policy_estimation:
-            err = np.abs(self._approx_mean - a_new[self.modelled].transpose(0, 2, 1))
+            true = np.take(a_new, self.modelled, axis=0).transpose(0, 2, 1)    # (N(N-1), A, S)
+            err = np.abs(self._approx_mean - true)
             out["approx_error"] = float(err.sum()) / err.size
         for name in NETWORKS:                                             # 5. targets
             net = getattr(self, name)                                     # spent gradients = scratch
