@@ -59,9 +59,10 @@ def _update_setup(obs_dim: int, batch: int, hidden, dtype, seed: int):
     return agent, buf, rng
 
 
-def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 20, dtype="float32",
+def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 100, dtype="float32",
                 seed: int = 0) -> dict:
-    """ms per full update of 4 agents, from a 100,000-transition buffer of random data."""
+    """ms per full update of 4 agents, from a 100,000-transition buffer of random data. The first
+    ~100 updates of a process run 5-10 % slower (measured), hence the warm-up."""
     agent, buf, rng = _update_setup(obs_dim, batch, hidden, dtype, seed)
     for _ in range(warmup):
         agent.update(buf.sample(batch, rng))
