@@ -119,6 +119,9 @@ class MADDPG:
         """
         mark = mark or (lambda stage: None)
         obs, act, rew, next_obs, done = self._as_batch(batch)
+        # every network that reads an observation wants it with a ones column (the bias trick of
+        # formation_np.nn): add it once here instead of in each of their forward passes
+        obs, next_obs = self._with_ones(obs), self._with_ones(next_obs)
         out = {}
         if self.config.policy_estimation:
             out["approx"] = self.approx_loss(obs, act)                    # 1. Eq. (12)
@@ -156,6 +159,16 @@ class MADDPG:
                              f"rew and done (S, {N}); got {obs.shape}, {act.shape}, {rew.shape}")
         return obs, act, rew, next_obs, done
 
+    def _with_ones(self, obs: np.ndarray) -> np.ndarray:
+        """obs (S, N, O) -> (S, N, O + 1) with a trailing ones column; passed through if it has
+        one already. The loss methods below accept either."""
+        if obs.shape[-1] == self.O + 1:
+            return obs
+        x = np.empty((*obs.shape[:-1], self.O + 1), self.actors.dtype)
+        x[..., :-1] = obs
+        x[..., -1] = 1.0
+        return x
+
     def _critic_input(self, obs: np.ndarray, acts: np.ndarray) -> np.ndarray:
         """[o_1 .. o_N, a_1 .. a_N, 1] for each critic: obs (S, N, O) shared by all; acts either
         (S, N, A), the same actions for every critic, or (N, S, N, A), critic i's own view of
@@ -163,7 +176,7 @@ class MADDPG:
         N, S = self.N, obs.shape[0]
         NO = N * self.O
         x = self.critics.input_buffer(S)
-        x[..., :NO] = obs.reshape(S, NO)
+        x[..., :NO] = obs[..., :self.O].reshape(S, NO)
         x[..., NO:-1].reshape(N, S, N, self.A)[...] = acts
         return x
 
@@ -173,8 +186,8 @@ class MADDPG:
         Per approximator: L = -mean_S [log N(a_j; tanh(m), exp(ls)^2) + lambda H]."""
         A, lam = self.A, self.config.entropy_weight
         # np.take rather than obs[:, modelled]: the same gather, 2x faster in NumPy 2.x
-        xo = np.take(obs, self.modelled, axis=1).transpose(1, 0, 2)        # (N(N-1), S, O)
-        o, cache = self.approx.forward(xo)                                # (N(N-1), S, 2A)
+        xo = np.take(self._with_ones(obs), self.modelled, axis=1).transpose(1, 0, 2)
+        o, cache = self.approx.forward(xo, has_ones=True)                 # (N(N-1), S, 2A)
         S = o.shape[1]
         # the Gaussian's arithmetic runs on (N(N-1), A, S) blocks: on (.., S, A) slices NumPy
         # pays its per-row overhead every A = 2 numbers (measured 2.3x slower)
@@ -200,11 +213,12 @@ class MADDPG:
         (d_i = 1) gets the absorbing value c r_i / (1 - gamma) if ``absorbing_collision``."""
         cfg, N, A = self.config, self.N, self.A
         t = self.targets
-        a_next = np.tanh(t["actors"](next_obs.transpose(1, 0, 2)))         # (N, S, A)
+        next_obs = self._with_ones(next_obs)
+        a_next = np.tanh(t["actors"](next_obs.transpose(1, 0, 2), has_ones=True))   # (N, S, A)
         if cfg.policy_estimation:
             # tanh of the whole contiguous output, then the mean columns: faster than on the slice
             x_next = np.take(next_obs, self.modelled, axis=1).transpose(1, 0, 2)
-            m_next = np.tanh(t["approx"](x_next))[..., :A]
+            m_next = np.tanh(t["approx"](x_next, has_ones=True))[..., :A]
             a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
         a2 = np.take(a_next, self.slot, axis=0).transpose(0, 2, 1, 3)      # (N, S, N, A)
         q2 = t["critics"](self._critic_input(next_obs, a2), has_ones=True)  # (N, S, 1)
@@ -234,7 +248,8 @@ class MADDPG:
         in ``actors.grads``. Returns (loss, the new actions (N, S, A))."""
         cfg, N, O, A = self.config, self.N, self.O, self.A
         S = obs.shape[0]
-        u, cache_a = self.actors.forward(obs.transpose(1, 0, 2))           # (N, S, A)
+        obs = self._with_ones(obs)
+        u, cache_a = self.actors.forward(obs.transpose(1, 0, 2), has_ones=True)    # (N, S, A)
         a_new = np.tanh(u)
         x = self._critic_input(obs, act)
         own = self._agents
