@@ -212,3 +212,23 @@ def test_bad_arguments():
         preset("fast")
     with pytest.raises(ValueError, match="gamma"):
         preset("paper").replace(gamma=1.0)
+
+
+def test_losses_take_observations_with_or_without_their_ones_column():
+    """update() hands the loss methods observations that carry the ones column already
+    (MADDPG._with_ones); plain (S, N, O) observations must give the same losses and gradients."""
+    rng = np.random.default_rng(7)
+    ag, b = agent(7), batch(rng, 9)
+    spread(ag, rng)
+    ones = ag._with_ones(b.obs), ag._with_ones(b.next_obs)
+    assert ones[0].shape == (9, N, O + 1) and (ones[0][..., -1] == 1).all()
+    np.testing.assert_array_equal(ones[0][..., :-1], b.obs)
+    assert ag._with_ones(ones[0]) is ones[0]
+    runs = []
+    for obs, next_obs in ((b.obs, b.next_obs), ones):
+        y = ag.critic_target(next_obs, b.rew, b.done)
+        losses = (ag.approx_loss(obs, b.act), ag.critic_loss(obs, b.act, y)[0],
+                  ag.actor_loss(obs, b.act)[0])
+        runs.append((y, losses, ag.approx.grads.copy(), ag.critics.grads.copy(), ag.actors.grads.copy()))
+    for first, second in zip(*runs):
+        np.testing.assert_allclose(first, second, rtol=1e-12, atol=1e-15)
