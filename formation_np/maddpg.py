@@ -202,7 +202,7 @@ class MADDPG:
         np.multiply(dmean, (mean * mean - 1.0) / S, out=dout[:, :A])      # through tanh, negated
         np.multiply(dls + lam, mask, out=dout[:, A:])                     # through the clamp
         dout[:, A:] *= -1.0 / S
-        self.approx.backward(cache, dout.transpose(0, 2, 1), input_grad=False)
+        self.approx.backward(cache, dout.transpose(0, 2, 1), input_grad=False, release=True)
         return float(loss)
 
     def critic_target(self, next_obs: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
@@ -238,7 +238,7 @@ class MADDPG:
         Returns (loss, mean Q)."""
         q, cache = self.critics.forward(self._critic_input(obs, act), has_ones=True)
         loss, dq = mse(q, y)
-        self.critics.backward(cache, dq, input_grad=False)
+        self.critics.backward(cache, dq, input_grad=False, release=True)
         return loss, float(q.sum()) / q.size
 
     def actor_loss(self, obs: np.ndarray, act: np.ndarray):
@@ -259,10 +259,10 @@ class MADDPG:
         loss = float(-qa.sum() / S + reg * np.vdot(u, u))
         # dLoss/da_i: only the A input columns of a_i in critic i
         da = self.critics.backward(cache_q, np.full_like(qa, -1.0 / S), param_grads=False,
-                                   input_grad=self._own_action_cols)
+                                   input_grad=self._own_action_cols, release=True)
         du = da * (1.0 - a_new * a_new)
         du += (2.0 * reg) * u
-        self.actors.backward(cache_a, du, input_grad=False)
+        self.actors.backward(cache_a, du, input_grad=False, release=True)
         return loss, a_new
 
     def _step(self, name: str, loss: float) -> None:

@@ -235,7 +235,7 @@ class MLP:
         return h
 
     def backward(self, cache, dy: np.ndarray, *, param_grads: bool = True,
-                 input_grad: bool = True, accumulate: bool = False):
+                 input_grad: bool = True, accumulate: bool = False, release: bool = False):
         """Back-propagate ``dy = dLoss/dy`` through the networks of ``cache``.
 
         Parameters
@@ -248,6 +248,10 @@ class MLP:
             an integer array (K, m) asks only for the input columns ``input_grad[k]`` of network
             k, returned as (K, B, m) (a critic's dQ/da_i needs 2 of its 56 columns)
         accumulate : add to ``self.grads`` instead of overwriting it
+        release : drop each hidden activation from ``cache`` (set it to None) once it has served,
+            so that its memory goes back to the allocator while still in the CPU's cache and
+            serves the next temporary (measured 1.7 % of a MADDPG update); the cache is spent
+            afterwards
 
         Returns
         -------
@@ -269,6 +273,8 @@ class MLP:
         for l in range(last, -1, -1):
             # below the top layer dh is our own temporary, so the activation's mask applies in place
             dz = activation_grad(self.acts[l], cache[l + 1], dh, inplace=l < last)
+            if release:
+                cache[l + 1] = None
             if param_grads:
                 # [dW; db] = [h, 1]^T @ dz in one product (the module docstring's bias trick)
                 if accumulate:

@@ -157,6 +157,20 @@ def test_input_buffer_with_ones_gives_the_same_forward():
         net.forward(buf.astype(np.float32), has_ones=True)
 
 
+def test_release_spends_the_cache_and_changes_nothing_else():
+    net = MLP((3, 5, 4, 2), K=2, rng=np.random.default_rng(6), final_init=0.5)
+    x = np.random.default_rng(7).standard_normal((2, 6, 3))
+    dy = np.random.default_rng(8).standard_normal((2, 6, 2))
+    y, cache = net.forward(x)
+    dx = net.backward(cache, dy)
+    g = net.grads.copy()
+    assert all(c is not None for c in cache)                       # the default keeps the cache
+    y, cache = net.forward(x)
+    np.testing.assert_array_equal(net.backward(cache, dy, release=True), dx)
+    np.testing.assert_array_equal(net.grads, g)
+    assert cache[1] is None and cache[2] is None and cache[0] is not None
+
+
 def test_float32_follows():
     net = MLP((3, 4, 2), rng=np.random.default_rng(0), dtype=np.float32)
     y = net(np.ones((5, 3), np.float32))
