@@ -29,7 +29,7 @@ import numpy as np
 from formation_np.config import TrainConfig
 from formation_np.distributions import (clamp_log_std, gaussian_entropy,
                                         gaussian_log_prob_and_grads)
-from formation_np.nn import MLP, mse
+from formation_np.nn import MLP, mse, ones_column_buffer
 from formation_np.optim import Adam, clip_grad_norm, soft_update
 from formation_np.replay import Batch
 
@@ -164,9 +164,8 @@ class MADDPG:
         one already. The loss methods below accept either."""
         if obs.shape[-1] == self.O + 1:
             return obs
-        x = np.empty((*obs.shape[:-1], self.O + 1), self.actors.dtype)
+        x = ones_column_buffer(obs.shape[:-1], self.O, self.actors.dtype)
         x[..., :-1] = obs
-        x[..., -1] = 1.0
         return x
 
     def _critic_input(self, obs: np.ndarray, acts: np.ndarray) -> np.ndarray:

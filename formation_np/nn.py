@@ -42,6 +42,14 @@ def _zeros(shape: tuple, dtype) -> np.ndarray:
     return z
 
 
+def ones_column_buffer(lead: tuple, width: int, dtype) -> np.ndarray:
+    """An array ``(*lead, width + 1)`` whose last column is ones, the first ``width`` left for
+    the caller to fill: the input or activation of a layer under the bias trick."""
+    h = np.empty((*lead, width + 1), dtype)
+    h[..., width] = 1.0
+    return h
+
+
 def activate(name: str, z: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Apply activation ``name`` to pre-activations ``z`` (any shape); ``out=z`` works in place."""
     if name == "relu":
@@ -199,7 +207,8 @@ class MLP:
         if has_ones:
             h = self._check_input(x, width=self.sizes[0] + 1)
             if h.dtype != self.dtype:
-                raise TypeError(f"x with has_ones must have the networks' dtype {self.dtype}, got {h.dtype}")
+                raise TypeError(f"x with has_ones must have the networks' dtype {self.dtype}, "
+                                f"got {h.dtype}")
         else:
             x = self._check_input(x)
             h = self.input_buffer(x.shape[1])
@@ -213,9 +222,8 @@ class MLP:
             else:
                 # the product lands in the first `out` columns of a buffer whose last is ones
                 o = Wb.shape[2]
-                h = np.empty((K, B, o + 1), self.dtype)
+                h = ones_column_buffer((K, B), o, self.dtype)
                 z = np.matmul(cache[-1], Wb, out=h[..., :o])
-                h[..., o] = 1.0
                 # relu and identity keep the ones (relu(1) = 1), so they take one contiguous
                 # pass over the whole buffer; tanh(1) != 1 takes the product's columns only
                 part = z if act == "tanh" else h
@@ -230,9 +238,7 @@ class MLP:
     def input_buffer(self, B: int) -> np.ndarray:
         """An input (K, B, in + 1) for ``forward(x, has_ones=True)``: the ones column set, the
         first ``in`` columns for the caller to fill."""
-        h = np.empty((self.K, B, self.sizes[0] + 1), self.dtype)
-        h[..., -1] = 1.0
-        return h
+        return ones_column_buffer((self.K, B), self.sizes[0], self.dtype)
 
     def backward(self, cache, dy: np.ndarray, *, param_grads: bool = True,
                  input_grad: bool = True, accumulate: bool = False, release: bool = False):
