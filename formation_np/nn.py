@@ -34,6 +34,9 @@ import numpy as np
 ACTIVATIONS = ("relu", "tanh", "identity")
 
 
+_ZEROS_MAX = 1 << 17
+
+
 @lru_cache(maxsize=32)
 def _zeros(shape: tuple, dtype) -> np.ndarray:
     """A read-only block of zeros, made once per shape."""
@@ -54,8 +57,11 @@ def activate(name: str, z: np.ndarray, out: np.ndarray | None = None) -> np.ndar
     """Apply activation ``name`` to pre-activations ``z`` (any shape); ``out=z`` works in place."""
     if name == "relu":
         # max(z, 0) against a zeros block of one network's (B, width), broadcast over the stack:
-        # NumPy's maximum with a scalar takes a 2x slower loop than with an array (float32)
-        return np.maximum(z, _zeros(z.shape[-2:], z.dtype) if z.ndim >= 2 else 0.0, out=out)
+        # NumPy's maximum with a scalar takes a 2x slower loop than with an array (float32).
+        # Blocks stay small (at most _ZEROS_MAX numbers each, 32 kept), larger arrays take the scalar
+        block = z.shape[-2:]
+        small = z.ndim >= 2 and block[0] * block[1] <= _ZEROS_MAX
+        return np.maximum(z, _zeros(block, z.dtype) if small else 0.0, out=out)
     if name == "tanh":
         return np.tanh(z, out=out)
     return z

@@ -171,6 +171,18 @@ def test_release_spends_the_cache_and_changes_nothing_else():
     assert cache[1] is None and cache[2] is None and cache[0] is not None
 
 
+@pytest.mark.parametrize("shape", [(7,), (4, 9), (3, 5, 6), (400, 400)])
+def test_relu_matches_max_zero_for_every_shape(shape):
+    """activate's relu against a cached zeros block (small stacks) or the scalar 0 (1-D arrays,
+    blocks above the cache's size limit) is exactly max(z, 0), in place or not."""
+    from formation_np.nn import activate
+    z = np.random.default_rng(9).standard_normal(shape).astype(np.float32)
+    expect = np.maximum(z, 0.0)
+    np.testing.assert_array_equal(activate("relu", z), expect)
+    activate("relu", z, out=z)
+    np.testing.assert_array_equal(z, expect)
+
+
 def test_float32_follows():
     net = MLP((3, 4, 2), rng=np.random.default_rng(0), dtype=np.float32)
     y = net(np.ones((5, 3), np.float32))
