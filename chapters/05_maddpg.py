@@ -35,7 +35,9 @@
 #
 # ## The update, piece by piece
 # All 4 actors are one stacked network, as are the 4 critics and the 12 approximators, so each
-# piece below is one batched forward and backward — no loop over agents.
+# piece below is one batched forward and backward — no loop over agents. The `has_ones=True`
+# arguments are chapter 02's bias trick: a network's input carries a column of ones, and the
+# update adds it to the observations once (`_with_ones`) rather than in every forward pass.
 
 # %%
 import numpy as np
