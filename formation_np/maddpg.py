@@ -175,7 +175,9 @@ class MADDPG:
         N, S = self.N, obs.shape[0]
         NO = N * self.O
         x = self.critics.input_buffer(S)
-        x[..., :NO] = obs[..., :self.O].reshape(S, NO)
+        # written through a (N, S, N, O) view, broadcast over the critics: a with-ones obs
+        # slice would be copied once more by a reshape to (S, N O)
+        x[..., :NO].reshape(N, S, N, self.O)[...] = obs[..., :self.O]
         x[..., NO:-1].reshape(N, S, N, self.A)[...] = acts
         return x
 
