@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields, replace
 ROBOTS = ("point", "unicycle")
 COLLISION_RULES = ("deepening", "literal", "radius")
 OBSERVATIONS = ("paper", "neighbours")
+ACTIONS = ("acceleration", "velocity")
+REWARDS = ("paper", "progress")
 
 
 @dataclass(frozen=True)
@@ -49,7 +51,31 @@ class EnvConfig:
     collision_radius: float = 0.4
     """Contact distance of the "radius" rule, m (twice the ~0.2 m radius of a Pioneer 3-DX)."""
     collision_reward: float = -10.0
-    """Reward of a colliding robot, Eq. (16); its episode ends."""
+    """Reward of a colliding robot, Eq. (16) (it replaces the step's other reward terms)."""
+    collision_ends_episode: bool = True
+    """Eq. (16): a collision ends the episode and is terminal for the colliding robot (its critic
+    target does not bootstrap). False: the robot gets ``collision_reward`` and the episode runs
+    on. With a negative reward every step, ending early is *cheaper* than going on at a long
+    horizon (the termination incentive: at gamma = 0.95, 80-92 % of training episodes ended in a
+    collision), so the ``horizon`` preset keeps collisions non-terminal."""
+    action: str = "acceleration"
+    """What the policy's output a in [-1, 1]^2 means. "acceleration": a_max a is the acceleration
+    of Eq. (1), as in the paper. "velocity": v_max a (its norm capped at v_max) is a velocity
+    set-point; the acceleration that steers q to it in one step, clipped to +-a_max per axis, is
+    applied through the same Eq. (1), so the robot's limits are unchanged and only the policy's
+    interface moves (like the ORCA baseline's). A zero output then means "stop", which lets a
+    policy come to rest instead of dithering at full acceleration."""
+    reward: str = "paper"
+    """"paper": Eq. (16), r_i = -||e_i||_1 with e_i = p^d_i - p_i after the step. "progress":
+    r_i = k_p (||e_i,t||_1 - ||e_i,t+1||_1) - k_e ||e_i,t+1||_1 - k_a ||a_i,t||^2 (the distance
+    closed this step, a small error term that keeps the last centimetres worth reaching at a
+    long horizon, an effort term); collisions get ``collision_reward`` as in (16)."""
+    progress_weight: float = 5.0
+    """k_p of the "progress" reward (1/m)."""
+    error_weight: float = 0.1
+    """k_e of the "progress" reward (1/m)."""
+    effort_weight: float = 0.05
+    """k_a of the "progress" reward, on the squared policy output (unitless)."""
     observation: str = "neighbours"
     """What robot i observes (§6.5), always in the frame of its reference estimate, so a policy
     works for a shifted or rotated formation. "paper": own state and the error to the own desired
@@ -87,6 +113,11 @@ class EnvConfig:
         _choice("collision_rule", self.collision_rule, COLLISION_RULES)
         _choice("observation", self.observation, OBSERVATIONS)
         _choice("initial_estimate", self.initial_estimate, ("reference", "own"))
+        _choice("action", self.action, ACTIONS)
+        _choice("reward", self.reward, REWARDS)
+        for name in ("progress_weight", "error_weight", "effort_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("dt", "a_max", "w_max", "off_axle", "collision_radius", "consensus_eps",
                      "random_half_width"):
             if not getattr(self, name) > 0:
@@ -177,6 +208,12 @@ class TrainConfig:
     policy_estimation: bool = True
     """True: critic targets use agent i's approximations of the others' policies, Eq. (13);
     False: the others' true target policies (plain MADDPG, for the ablation)."""
+    critic_input: str = "joint"
+    """What critic i sees. "joint": the joint observation and every agent's action,
+    Q_i(o_1..o_N, a_1..a_N) (MADDPG, Eq. (9)); "own": only its own, Q_i(o_i, a_i) (independent
+    DDPG, for the ablation). With "own" the critic target needs no other agent's action, so it
+    uses agent i's target actor alone; approximators are still trained when
+    ``policy_estimation`` is on, but they do not enter the target."""
     absorbing_collision: bool = True
     """A colliding robot's target is r / (1 - gamma), as if it stayed in collision for ever
     (equals r at gamma = 0.001); False: the plain terminal target y = r."""
@@ -209,6 +246,7 @@ class TrainConfig:
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        _choice("critic_input", self.critic_input, ("joint", "own"))
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         if not self.noise_start >= 0 or not self.noise_end >= 0:
@@ -236,6 +274,11 @@ PRESETS = {
     # batch 256 over 32 parallel environments, 2 updates a vector step
     "point": TrainConfig(env=EnvConfig(robot="point", random_headings=False)),
     "unicycle": TrainConfig(total_transitions=600_000, env=EnvConfig(robot="unicycle", a_max=3.0)),
+    # a real horizon (issue: learn beyond the one-step look-ahead of gamma = 0.001); each
+    # difference from ``unicycle`` is a named setting, measured in figures/horizon.md
+    "horizon": TrainConfig(gamma=0.9, total_transitions=800_000,
+                           env=EnvConfig(robot="unicycle", a_max=3.0, reward="progress",
+                                         collision_ends_episode=False, action="velocity")),
     # seconds, for tests and the chapters' smoke mode
     "smoke": TrainConfig(total_transitions=2_000, warmup=500, n_envs=8, batch_size=32,
                          hidden=(16, 16), eval_every=1_000, eval_random_starts=2, buffer_size=10_000,

@@ -60,7 +60,9 @@ class MADDPG:
         H = tuple(cfg.hidden)
         # actors output the pre-tanh u; a = tanh(u) is applied here so u can be penalised
         self.actors = MLP((O, *H, A), N, rng=rng, dtype=dt)
-        self.critics = MLP((N * (O + A), *H, 1), N, rng=rng, dtype=dt)
+        # "joint": critic i reads [o_1 .. o_N, a_1 .. a_N]; "own" (independent DDPG): [o_i, a_i]
+        self.joint = cfg.critic_input == "joint"
+        self.critics = MLP((N * (O + A) if self.joint else O + A, *H, 1), N, rng=rng, dtype=dt)
         self.approx = MLP((O, *H, 2 * A), N * (N - 1), rng=rng, dtype=dt)
         self.targets = {name: getattr(self, name).copy() for name in NETWORKS}
         self.opts = {"actors": Adam(self.actors.params, cfg.actor_lr),
@@ -79,7 +81,10 @@ class MADDPG:
         self.slot = slot
         # critic i's input columns that hold its own action a_i (for dQ_i/da_i, Eq. 10)
         self._agents = np.arange(N)
-        self._own_action_cols = N * O + A * self._agents[:, None] + np.arange(A)
+        if self.joint:
+            self._own_action_cols = N * O + A * self._agents[:, None] + np.arange(A)
+        else:
+            self._own_action_cols = np.tile(O + np.arange(A), (N, 1))
         self.updates = 0
 
     # ---- acting ---------------------------------------------------------------------------
@@ -175,6 +180,11 @@ class MADDPG:
         N, S = self.N, obs.shape[0]
         NO = N * self.O
         x = self.critics.input_buffer(S)
+        if not self.joint:
+            # independent critics: [o_i, a_i, 1]; acts here is (N, S, A), agent i's own action
+            x[..., :self.O] = obs[..., :self.O].transpose(1, 0, 2)
+            x[..., self.O:-1] = acts
+            return x
         # written through a (N, S, N, O) view, broadcast over the critics: a with-ones obs
         # slice would be copied once more by a reshape to (S, N O)
         x[..., :NO].reshape(N, S, N, self.O)[...] = obs[..., :self.O]
@@ -216,6 +226,10 @@ class MADDPG:
         t = self.targets
         next_obs = self._with_ones(next_obs)
         a_next = np.tanh(t["actors"](next_obs.transpose(1, 0, 2), has_ones=True))   # (N, S, A)
+        if not self.joint:
+            # independent critics need no other agent's action: a'_i = mu'_i(o'_i) alone
+            q2 = t["critics"](self._critic_input(next_obs, a_next), has_ones=True)
+            return self._target_from(q2, rew, done)
         if cfg.policy_estimation:
             # tanh of the whole contiguous output, then the mean columns: faster than on the slice
             x_next = np.take(next_obs, self.modelled, axis=1).transpose(1, 0, 2)
@@ -223,8 +237,15 @@ class MADDPG:
             a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
         a2 = np.take(a_next, self.slot, axis=0).transpose(0, 2, 1, 3)      # (N, S, N, A)
         q2 = t["critics"](self._critic_input(next_obs, a2), has_ones=True)  # (N, S, 1)
-        # contiguous (N, S, 1) copies: NumPy is slow on the strided transposes of (S, N) slices
-        r = np.ascontiguousarray(rew.T)[..., None]
+        return self._target_from(q2, rew, done)
+
+    def _target_from(self, q2: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """y = c r + gamma (1 - d) q2 (+ the absorbing term), (N, S, 1), from Q'_i (N, S, 1)."""
+        cfg = self.config
+        # contiguous (N, S, 1) copies: NumPy is slow on the strided transposes of (S, N) slices.
+        # np.array always copies (np.ascontiguousarray would return the caller's own rewards
+        # when rew.T is already contiguous, S = 1 or Fortran order, and scale them in place)
+        r = np.array(rew.T, order="C")[..., None]
         r *= cfg.reward_scale
         d = np.ascontiguousarray(done.T)[..., None]
         y = (1.0 - d) * q2
@@ -237,7 +258,8 @@ class MADDPG:
     def critic_loss(self, obs: np.ndarray, act: np.ndarray, y: np.ndarray):
         """Eq. (11), summed over the N critics; leaves its gradient in ``critics.grads``.
         Returns (loss, mean Q)."""
-        q, cache = self.critics.forward(self._critic_input(obs, act), has_ones=True)
+        acts = act if self.joint else act.transpose(1, 0, 2)
+        q, cache = self.critics.forward(self._critic_input(obs, acts), has_ones=True)
         loss, dq = mse(q, y)
         self.critics.backward(cache, dq, input_grad=False, release=True)
         return loss, float(q.sum()) / q.size
@@ -252,9 +274,12 @@ class MADDPG:
         obs = self._with_ones(obs)
         u, cache_a = self.actors.forward(obs.transpose(1, 0, 2), has_ones=True)    # (N, S, A)
         a_new = np.tanh(u)
-        x = self._critic_input(obs, act)
-        own = self._agents
-        x[..., N * O:-1].reshape(N, S, N, A)[own, :, own] = a_new          # critic i's a_i slot
+        if self.joint:
+            x = self._critic_input(obs, act)
+            own = self._agents
+            x[..., N * O:-1].reshape(N, S, N, A)[own, :, own] = a_new      # critic i's a_i slot
+        else:
+            x = self._critic_input(obs, a_new)
         qa, cache_q = self.critics.forward(x, has_ones=True)
         reg = cfg.action_reg / (S * A)
         loss = float(-qa.sum() / S + reg * np.vdot(u, u))

@@ -232,3 +232,59 @@ def test_losses_take_observations_with_or_without_their_ones_column():
         runs.append((y, losses, ag.approx.grads.copy(), ag.critics.grads.copy(), ag.actors.grads.copy()))
     for first, second in zip(*runs):
         np.testing.assert_allclose(first, second, rtol=1e-12, atol=1e-15)
+
+
+def test_critic_target_leaves_the_callers_rewards_alone():
+    """Issue 15: with S = 1 (or Fortran order) rew.T is contiguous already; the target must not
+    scale the caller's array in place, so two calls give the same target."""
+    rng = np.random.default_rng(3)
+    for S, order in ((1, "C"), (5, "F")):
+        ag, b = agent(3), batch(rng, S)
+        rew = np.array(b.rew, order=order)
+        keep = rew.copy()
+        y1 = ag.critic_target(b.next_obs, rew, b.done)
+        y2 = ag.critic_target(b.next_obs, rew, b.done)
+        np.testing.assert_array_equal(rew, keep)
+        np.testing.assert_array_equal(y1, y2)
+
+
+def test_own_critics_ignore_the_other_agents():
+    """critic_input="own" (independent DDPG): Q_i reads [o_i, a_i] only, so perturbing every
+    other agent's observation and action leaves Q_i and its target unchanged."""
+    rng = np.random.default_rng(4)
+    ag, b = agent(4, critic_input="own"), batch(rng)
+    spread(ag, rng)
+    assert ag.critics.sizes[0] == O + A
+    q = lambda obs, act: ag.critics(ag._critic_input(obs, act.transpose(1, 0, 2)), has_ones=True)
+    for i in range(N):
+        obs, act, nxt = b.obs.copy(), b.act.copy(), b.next_obs.copy()
+        others = [j for j in range(N) if j != i]
+        obs[:, others] += 5.0
+        act[:, others] *= -1.0
+        nxt[:, others] -= 3.0
+        np.testing.assert_allclose(q(obs, act)[i], q(b.obs, b.act)[i], rtol=0, atol=1e-12)
+        y0 = ag.critic_target(b.next_obs, b.rew, b.done)[i]
+        np.testing.assert_allclose(ag.critic_target(nxt, b.rew, b.done)[i], y0, rtol=0, atol=1e-12)
+        # ... while its own observation does move it
+        obs[:, i] += 1.0
+        assert np.abs(q(obs, act)[i] - q(b.obs, b.act)[i]).max() > 1e-6
+    out = ag.update(b)
+    assert np.isfinite(out["critic"]) and np.isfinite(out["actor"])
+    with pytest.raises(ValueError, match="critic_input"):
+        preset("smoke").replace(critic_input="both")
+
+
+@given(st.integers(0, 2**31), st.integers(2, 6))
+@settings(max_examples=10, deadline=None)
+def test_own_critic_actor_loss_gradients(seed, S):
+    rng = np.random.default_rng(seed)
+    ag, b = agent(seed, critic_input="own"), batch(rng, S)
+    spread(ag, rng)
+    y = rng.standard_normal((N, S, 1))
+    ag.critic_loss(b.obs, b.act, y)
+    g = ag.critics.grads.copy()
+    assert rel_error(g, numerical_grad(lambda: ag.critic_loss(b.obs, b.act, y)[0], ag.critics.params)) < 1e-6
+    assume(kinks_ok(ag, b))
+    ag.actor_loss(b.obs, b.act)
+    g = ag.actors.grads.copy()
+    assert rel_error(g, numerical_grad(lambda: ag.actor_loss(b.obs, b.act)[0], ag.actors.params)) < 1e-6
