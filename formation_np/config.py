@@ -109,6 +109,7 @@ class EnvConfig:
     from its own position and heading and must agree with the others by consensus)."""
 
     def __post_init__(self):
+        _check_types(self)
         _choice("robot", self.robot, ROBOTS)
         _choice("collision_rule", self.collision_rule, COLLISION_RULES)
         _choice("observation", self.observation, OBSERVATIONS)
@@ -134,6 +135,9 @@ class EnvConfig:
             raise ValueError(f"switch_every must be an integer >= 0, got {self.switch_every!r}")
         if self.random_min_separation < 0:
             raise ValueError("random_min_separation must be >= 0 m")
+        for name in ("leaders",):
+            if any(k < 0 for k in getattr(self, name)):
+                raise ValueError(f"{name} must be robot indices >= 0, got {getattr(self, name)!r}")
 
     def replace(self, **changes) -> "EnvConfig":
         """A copy with some fields changed (validated again)."""
@@ -143,6 +147,41 @@ class EnvConfig:
 def _choice(name: str, value, allowed) -> None:
     if value not in allowed:
         raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+
+
+def _check_types(obj) -> None:
+    """Every field of a config dataclass holds its declared type: bool a bool, int an integer
+    (not a bool, not 2.0), float a finite number, str a string, tuple a tuple of integers (a list
+    is turned into a tuple). TypeError / ValueError name the field; a config read from a
+    checkpoint or a --set goes through here too."""
+    import math
+    from numbers import Integral, Real
+
+    def is_int(v):
+        return isinstance(v, Integral) and not isinstance(v, (bool, _np_bool()))
+
+    for f in fields(obj):
+        v, kind = getattr(obj, f.name), f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        if kind == "bool" and not isinstance(v, (bool, _np_bool())):
+            raise TypeError(f"{f.name} must be true or false (a bool), got {v!r}")
+        if kind == "int" and not is_int(v):
+            raise TypeError(f"{f.name} must be an integer, got {v!r}")
+        if kind == "float":
+            if not isinstance(v, Real) or isinstance(v, (bool, _np_bool())):
+                raise TypeError(f"{f.name} must be a number, got {v!r}")
+            if not math.isfinite(v):
+                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+        if kind == "str" and not isinstance(v, str):
+            raise TypeError(f"{f.name} must be a string, got {v!r}")
+        if kind == "tuple":
+            if not isinstance(v, (tuple, list)) or not all(is_int(k) for k in v):
+                raise TypeError(f"{f.name} must be a tuple of integers, got {v!r}")
+            object.__setattr__(obj, f.name, tuple(int(k) for k in v))
+
+
+def _np_bool():
+    import numpy as np
+    return np.bool_
 
 
 def field_docs(cls) -> dict:
@@ -234,6 +273,7 @@ class TrainConfig:
     """Floating-point type of the networks during training ("float32" or "float64")."""
 
     def __post_init__(self):
+        _check_types(self)
         for name in ("actor_lr", "critic_lr", "approx_lr", "reward_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -253,6 +293,19 @@ class TrainConfig:
             raise ValueError("exploration noise must be >= 0")
         if self.buffer_size < self.n_envs:
             raise ValueError("buffer_size must hold at least one vector step (n_envs transitions)")
+        for name in ("warmup", "noise_decay"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be an integer >= 0 (transitions), got {getattr(self, name)!r}")
+        for name in ("action_reg", "entropy_weight"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.grad_clip > 0:
+            raise ValueError(f"grad_clip must be a gradient norm > 0, got {self.grad_clip}")
+        if self.batch_size > self.buffer_size:
+            raise ValueError(f"batch_size ({self.batch_size}) must not exceed buffer_size "
+                             f"({self.buffer_size}): no update could ever be drawn")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be one or more layer widths >= 1, got {self.hidden!r}")
 
     def replace(self, **changes) -> "TrainConfig":
         """A copy with some fields changed; ``env=`` may be a dict of EnvConfig changes."""

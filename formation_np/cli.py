@@ -1,0 +1,196 @@
+"""What every command-line tool of the package shares: one-line errors, safe output folders,
+strict JSON, and bounds on the work and memory a command may ask for.
+
+A user's mistake must end in **one line on stderr naming the argument, and exit code 2** —
+never a traceback, and never a silently wrong result. The pieces:
+
+* :class:`ArgumentParser` — argparse whose errors are one line (``prog: error: --x: ...``);
+* :func:`guard` — runs a CLI body and turns a :class:`ValueError` / :class:`TypeError` /
+  :class:`OSError` into that one line and exit 2 (the library raises those for bad input);
+* :func:`positive_int`, :func:`nonnegative_int`, :func:`finite_float` — argparse types;
+* :func:`output_dir` — an ``--out`` folder that exists, is a folder and can be written;
+* :func:`dumps` — JSON with ``null`` where a number is NaN or infinite (``NaN`` is not JSON);
+* :func:`check_rollout_budget`, :func:`check_memory` — refuse, before allocating, a command
+  whose estimated memory or work exceeds the bounds below.
+
+Bounds (documented here, said again in each error):
+
+* ``MAX_ROLLOUT_BYTES`` = 2 GiB: the recorded trajectories of one batch of evaluation rollouts
+  (about 160 bytes per robot and step: positions, headings, velocities, targets, actions,
+  rewards, collisions, counted twice because the lists are stacked into arrays at the end);
+* ``MAX_AGENT_STEPS`` = 10^9 robot-steps in one command's rollouts (about 15 minutes at the
+  measured ~1.2 M agent-steps/s);
+* ``MAX_MEMORY_FRACTION`` = 0.8 of the machine's physical memory, and at most ``MAX_MEMORY_BYTES``
+  = 16 GiB, for a training run's replay buffer, networks and minibatch.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+GiB = 1 << 30
+MAX_ROLLOUT_BYTES = 2 * GiB
+MAX_AGENT_STEPS = 10 ** 9
+MAX_MEMORY_BYTES = 16 * GiB
+MAX_MEMORY_FRACTION = 0.8
+#: bytes recorded per robot and step of a rollout (see the module docstring)
+ROLLOUT_BYTES_PER_ROBOT_STEP = 160
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``prog: error: message`` on stderr, exit code 2 (argparse
+    itself prints the whole usage block first, which buries the one line that matters)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")
+
+
+def fail(prog: str, message) -> int:
+    """Print the one-line error ``prog: error: message`` and return exit code 2."""
+    print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    return 2
+
+
+def guard(prog: str, body, *args, **kwargs) -> int:
+    """Run ``body(*args, **kwargs)`` (a CLI's work, returning its exit code) and turn bad input
+    into one line on stderr and exit 2: ValueError and TypeError (the library's answer to a bad
+    argument), OSError (a path that cannot be read or written: the message names the path),
+    RecursionError (absurdly deep JSON)."""
+    try:
+        return body(*args, **kwargs)
+    except (ValueError, TypeError) as e:
+        return fail(prog, e)
+    except OSError as e:
+        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+        return fail(prog, f"{e.strerror or e}{where}")
+    except RecursionError:
+        return fail(prog, "input nested too deeply")
+
+
+# ---- argparse types ---------------------------------------------------------------------------
+def positive_int(text: str) -> int:
+    """An integer >= 1 written as digits (``1.5``, ``true`` and ``1e3`` are refused)."""
+    v = _int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return v
+
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0 written as digits."""
+    v = _int(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return v
+
+
+def _int(text: str) -> int:
+    s = text.strip().replace("_", "")
+    if not s.lstrip("+-").isdigit() or len(s) > 30:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
+    return int(s)
+
+
+def finite_float(text: str) -> float:
+    """A finite number (``nan`` and ``inf`` are refused)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return v
+
+
+# ---- output ------------------------------------------------------------------------------------
+def output_dir(path, arg: str = "--out") -> Path:
+    """Create (if needed) and return the output folder ``path``; ValueError naming ``arg`` if it
+    is empty, is a file, lies below a file, or cannot be written."""
+    if path is None or str(path).strip() == "":
+        raise ValueError(f"{arg} must name a folder, got an empty path")
+    p = Path(path)
+    for parent in [p, *p.parents]:
+        if parent.exists() and not parent.is_dir():
+            what = "is a file" if parent == p else f"lies below the file {parent}"
+            raise ValueError(f"{arg} {p} {what}; give a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{arg} {p} cannot be created ({e.strerror or e})") from None
+    try:                               # os.access is not enough (read-only mounts, ACLs): try it
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ValueError(f"{arg} {p} is not writable ({e.strerror or e})") from None
+    return p
+
+
+def output_file(path, arg: str) -> Path:
+    """An output file's path: not empty, not a folder, its folder created (as :func:`output_dir`)."""
+    if path is None or str(path).strip() == "":
+        raise ValueError(f"{arg} must name a file, got an empty path")
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{arg} {p} is a folder; give a file name")
+    output_dir(p.parent if str(p.parent) else ".", arg=f"{arg}'s folder")
+    return p
+
+
+def finite_or_none(x):
+    """``x`` with every NaN or infinite float (also inside dicts, lists and tuples) replaced by
+    None, so that it can be written as strict JSON."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_or_none(v) for v in x]
+    if hasattr(x, "item") and getattr(x, "ndim", None) == 0:        # a NumPy scalar
+        return finite_or_none(x.item())
+    return x
+
+
+def dumps(obj, **kwargs) -> str:
+    """``json.dumps`` that writes null for NaN and infinities (never the non-JSON ``NaN``)."""
+    return json.dumps(finite_or_none(obj), allow_nan=False, **kwargs)
+
+
+# ---- bounds ------------------------------------------------------------------------------------
+def check_rollout_budget(episodes: int, steps: int, n_agents: int, what: str = "--episodes x --steps") -> None:
+    """Refuse rollouts whose records would exceed ``MAX_ROLLOUT_BYTES`` or whose work would
+    exceed ``MAX_AGENT_STEPS`` robot-steps (see the module docstring). ValueError names ``what``."""
+    robot_steps = int(episodes) * (int(steps) + 1) * int(n_agents)
+    need = robot_steps * ROLLOUT_BYTES_PER_ROBOT_STEP
+    if need > MAX_ROLLOUT_BYTES:
+        raise ValueError(f"{what}: {episodes} rollouts of {steps} steps of {n_agents} robots would "
+                         f"record about {need / GiB:.1f} GiB; the bound is "
+                         f"{MAX_ROLLOUT_BYTES / GiB:.0f} GiB (formation_np.cli.MAX_ROLLOUT_BYTES)")
+    if robot_steps > MAX_AGENT_STEPS:
+        raise ValueError(f"{what}: {robot_steps:.3g} robot-steps exceed the bound of "
+                         f"{MAX_AGENT_STEPS:.0e} (formation_np.cli.MAX_AGENT_STEPS)")
+
+
+def memory_bound() -> int:
+    """The largest estimated memory a training run may ask for, bytes: ``MAX_MEMORY_FRACTION``
+    of the physical memory, at most ``MAX_MEMORY_BYTES``."""
+    try:
+        phys = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        phys = MAX_MEMORY_BYTES
+    return int(min(MAX_MEMORY_BYTES, MAX_MEMORY_FRACTION * phys))
+
+
+def check_memory(need: int, what: str) -> None:
+    """Refuse ``what`` if its estimated memory ``need`` (bytes) exceeds :func:`memory_bound`."""
+    bound = memory_bound()
+    if need > bound:
+        raise ValueError(f"{what} needs about {need / GiB:.1f} GiB, more than the bound of "
+                         f"{bound / GiB:.1f} GiB (formation_np.cli.memory_bound: "
+                         f"{MAX_MEMORY_FRACTION:.0%} of the physical memory, at most "
+                         f"{MAX_MEMORY_BYTES / GiB:.0f} GiB)")
