@@ -38,11 +38,23 @@ sc = paper_scenario()
 print("starts (m):\n", sc.initial_positions)
 print("offsets from the centre, Table II (m):\n", sc.offsets)
 fig = plots.formation_diagram(sc.offsets, sc.reference, sc.initial_positions, sc.safe_distance)
+# the starts have no legend entry of their own: add one, and move the legend out of the arena,
+# where it would cover robot 3's start at (-2.01, 2.135)
+ax = fig.axes[0]
+handles, labels = ax.get_legend_handles_labels()
+handles.append(ax.plot([], [], "o", color="k", mfc="none", ms=9)[0])
+labels.append("start (open circle)")
+ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+fig.set_size_inches(7.5, 5)
+fig.tight_layout()
 print(book.save(fig, "00_formation.png"))
 
 # %% [markdown]
-# Circles mark each start; the dashed circles have radius $d_i/2 = 0.3$ m, so two robots
-# whose circles overlap are closer than the safe distance $d_i = 0.6$ m of Eq. (16).
+# The filled squares are the targets (Table II offsets around the reference, the "+" at the
+# origin, Eq. 15); around each target the solid circle has radius $d_i/2 = 0.3$ m, so two
+# robots whose circles overlap are closer than the safe distance $d_i = 0.6$ m of Eq. (16).
+# The open circles, in the same colour, are the starts; the dashed square is the formation, and
+# each line from the "+" is a robot's offset (Table II) turned by $\theta_c$, Eq. (15).
 #
 # How far does each robot have to go? And which pairs start inside the safe distance?
 
@@ -50,6 +62,9 @@ print(book.save(fig, "00_formation.png"))
 dist = np.linalg.norm(sc.offsets - sc.initial_positions, axis=1)
 for i, d in enumerate(dist):
     print(f"robot{i + 1}: {d:.2f} m to its corner")
+# worked by hand for robot 4: from (2.135, 2.135) to (-1.5, -1.5) is 3.635 m in x and in y,
+# so sqrt(2) * 3.635 = 5.14 m
+assert abs(dist[3] - np.sqrt(2) * 3.635) < 1e-12
 pair = np.linalg.norm(sc.initial_positions[:, None] - sc.initial_positions[None], axis=-1)
 i, j = np.unravel_index(np.argmin(pair + np.eye(4) * 9), pair.shape)
 print(f"closest pair at the start: robot{i + 1} and robot{j + 1}, {pair[i, j]:.2f} m apart")
@@ -58,13 +73,17 @@ assert pair[i, j] < sc.safe_distance    # robots 2 and 4 start *inside* the safe
 # %% [markdown]
 # > **What the paper does not say.** Robots 2 and 4 start 0.49 m apart, inside the safe distance
 # > of 0.6 m, so the reward (16) read literally ends every episode at its first step. Chapter 08
-# > shows the rule this project uses instead (PAPER.md §6.4); every such choice is a named field
-# > of `formation_np.config` with its reason in the docstring.
+# > shows the rule this project uses instead (`EnvConfig.collision_rule`; `chapters/paper.md`,
+# > open decision 4); every such choice is a named field of `formation_np.config` with its
+# > reason in the docstring.
 #
 # ## Reading order
 # 01 formations and the double integrator → 02 neural networks by hand → 03 Adam, replay,
-# target networks → 04 policy gradients and DDPG → 05 MADDPG with policy estimation → 06 the
-# unicycle → 07 consensus → 08 the environment and its open choices → 09 training and results.
+# target networks → 04 policy gradients, DDPG and the multi-agent gradient (9) → 05 MADDPG with
+# policy estimation → 06 the unicycle → 07 consensus → 08 the environment and its open choices →
+# 09 training and results → 10 beyond the paper: classical controllers, noise, symmetry → 11
+# making it fast (from the plain update to the fast one). `chapters/paper.md` restates the paper
+# itself, with every open decision and the setting that settles it.
 #
 # ## Exercises
 # 1. Which robot has the longest way to go? Which two paths must cross?

@@ -25,7 +25,15 @@
 # The paper solves the **position-based** problem: robot $i$ must reach $p^d_i$.
 #
 # The package discretises (1) semi-implicitly — velocity first, then position — with the speed
-# limit (17):
+# limit (17), which scales a too-fast velocity back to length $v_{max}$ without turning it:
+#
+# $$q_{k+1} = \operatorname{clip}_{v_{max}}\big(q_k + a_k\,\Delta t\big),\qquad p_{k+1} = p_k + q_{k+1}\,\Delta t,
+# \qquad \operatorname{clip}_{v}(q) = q \min\big(1, v / \lVert q\rVert\big).$$
+#
+# By hand, one step from rest at $p = (0, 0)$ with $a = (3, 4)$ m/s² and $\Delta t = 0.2$ s:
+# $q + a\Delta t = (0.6, 0.8)$ has length exactly 1 m/s, so the limit leaves it, and
+# $p = (0.12, 0.16)$ m. With $a = (6, 8)$ the velocity $(1.2, 1.6)$ (length 2) is halved back
+# to $(0.6, 0.8)$: the same step.
 
 # %%
 import numpy as np
@@ -34,6 +42,10 @@ from formation_np import book, plots
 from formation_np.kinematics import double_integrator_step
 
 book.show(double_integrator_step)
+for a in ([3.0, 4.0], [6.0, 8.0]):
+    p1, q1 = double_integrator_step(np.zeros(2), np.zeros(2), np.array(a), 0.2, v_max=1.0)
+    print(f"a = {a}: q = {q1}, p = {p1}")
+    assert np.allclose(q1, [0.6, 0.8]) and np.allclose(p1, [0.12, 0.16])
 
 # %% [markdown]
 # Why semi-implicit? Explicit Euler ($p \leftarrow p + q\,dt$ with the *old* q) adds energy to an
@@ -55,7 +67,8 @@ assert abs(energy_after(True) - 0.5) < 0.06 < abs(energy_after(False) - 0.5)
 
 # %% [markdown]
 # ## The three formation maps
-# The same four positions, moved rigidly, keep (5) but not (3):
+# Apply two transforms to the same four positions: a pure translation, and a translation that
+# also rotates (a rigid motion). Which maps stay unchanged?
 
 # %%
 def position_based(p):
@@ -70,10 +83,22 @@ def distance_based(p):
 p = np.array([[1.5, 1.5], [-1.5, 1.5], [1.5, -1.5], [-1.5, -1.5]])
 th = 0.7
 R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-moved = p @ R.T + [0.5, -0.2]
+shift = np.array([0.5, -0.2])
+transforms = {"translated": p + shift, "rotated and translated": p @ R.T + shift}
+unchanged = {}
 for F in (position_based, displacement_based, distance_based):
-    print(f"{F.__name__:>20}: unchanged by the rigid motion? {np.allclose(F(p), F(moved))}")
+    unchanged[F.__name__] = {name: bool(np.allclose(F(p), F(moved))) for name, moved in transforms.items()}
+    print(f"{F.__name__:>20}: unchanged? {unchanged[F.__name__]}")
+# (3) changes under both; (4) survives the translation but not the rotation; (5) survives both
+assert unchanged == {"position_based": {"translated": False, "rotated and translated": False},
+                     "displacement_based": {"translated": True, "rotated and translated": False},
+                     "distance_based": {"translated": True, "rotated and translated": True}}
 
+# %% [markdown]
+# The separate translation shows what a single rigid motion cannot: the displacement-based
+# map (4) is invariant to moving the group, and only the rotation breaks it, because
+# $s_j - s_i$ is measured along the global axes and turns with the group.
+#
 # %% [markdown]
 # ## A double integrator reaching its formation corner
 # A hand-tuned PD law, $a = k_p (p^d - p) - k_d q$, is the classical answer for one robot
@@ -98,9 +123,27 @@ print(book.save(plots.trajectories(ro, title="PD control, no avoidance"), "01_pd
 # through the centre bring robots within centimetres of each other. Avoidance is what the
 # learned policy must add.
 #
-# > **What the paper does not say.** The time step. Sixty steps (Table I) must leave time to
-# > cross the ~4.7 m diagonal at $v_{max} = 1$ m/s, so this project uses $dt = 0.2$ s
-# > (`EnvConfig.dt`): 12 s an episode. At 0.1 s (6 s an episode) the crossing is impossible.
+# > **What the paper does not say.** The time step. Sixty steps (Table I) must leave time for
+# > the longest crossing. Robot 4 goes from $(2.135, 2.135)$ to $(-1.5, -1.5)$:
+# > $\sqrt 2 \cdot 3.635 = 5.14$ m. A robot that accelerates at $a$ up to $v_{max}$, cruises and
+# > brakes at $a$ needs at least $T = D / v_{max} + v_{max} / a$ (the two ramps cost
+# > $v_{max}/a$ of cruising time together). This project uses $dt = 0.2$ s (`EnvConfig.dt`):
+# > 12 s an episode (`chapters/paper.md`, open decision 1).
+
+# %%
+from formation_np.scenario import paper_scenario
+sc = paper_scenario()
+D = float(np.linalg.norm(sc.offsets[3] - sc.initial_positions[3]))
+print(f"robot 4's straight path: {D:.2f} m")
+for a in (1.0, 3.0):
+    T = D / sc.v_max + sc.v_max / a
+    print(f"a = {a} m/s^2: at least {T:.2f} s; episode of 60 steps lasts 12 s at dt = 0.2, 6 s at dt = 0.1")
+assert abs(D - 5.14) < 0.01 and D / 1.0 + 1.0 / 1.0 > 6.0     # at a = 1 m/s^2 and dt = 0.1, impossible
+
+# %% [markdown]
+# At $a = 1$ m/s² the crossing takes at least 6.14 s, more than 60 steps of 0.1 s; at the
+# default $a_{max} = 3$ m/s² (chapter 06) it would just fit into 6 s, with nothing to spare for
+# avoiding the others. At 0.2 s every robot has twice the time it needs.
 #
 # ## Exercises
 # 1. Show that explicit Euler's energy grows by a factor $(1 + dt^2)$ a step for the spring.

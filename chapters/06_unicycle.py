@@ -39,11 +39,35 @@ print("M J =\n", linearising_map(np.array(th), 0.15) @ off_axle_jacobian(np.arra
 print("det M =", np.linalg.det(linearising_map(np.array(th), 0.15)), "= 1/d =", 1 / 0.15)
 
 # %% [markdown]
+# A linearisation by hand, at $\theta = 90°$ (facing $+y$), $d = 0.15$ m, asking the point to move
+# at $q = (0.3, 0.4)$ m/s: $v = \cos 90°\cdot 0.3 + \sin 90°\cdot 0.4 = 0.4$ m/s forward, and
+# $w = (-\sin 90°\cdot 0.3 + \cos 90°\cdot 0.4)/0.15 = -2$ rad/s, a right turn: the sideways
+# part of the request (0.3 m/s to the robot's right) can only be made by swinging the nose.
+
+# %%
+from formation_np.kinematics import commands_from_velocity
+v, w = commands_from_velocity(np.array(np.pi / 2), np.array([0.3, 0.4]), 0.15)
+print(f"v = {float(v):.3f} m/s, w = {float(w):.3f} rad/s")
+assert np.isclose(v, 0.4) and np.isclose(w, -2.0)
+# and the off-axle point then moves with exactly q: J(theta) [v, w] = q
+assert np.allclose(off_axle_jacobian(np.array(np.pi / 2), 0.15) @ np.array([float(v), float(w)]), [0.3, 0.4])
+
+# %% [markdown]
 # > **What the paper does not say.** How the linearisation meets Eq. (1). The policy outputs an
 # > *acceleration* $a_i$, but the map above takes a *velocity*. This project's reading
-# > (PAPER.md §6.2): $a_i$ integrates into the velocity state $q_i$ of Eq. (1), and the robot is
-# > commanded $(v, w) = M(\theta) q_i$. The kinematic limits then clip the commands:
-# > $|v| \le v_{max}$ (17) and $|\theta_{t+1} - \theta_t| \le \Delta t\, w_{max}$ (18).
+# > (`EnvConfig.robot`; `chapters/paper.md`, open decision 2): the action times
+# > $a_{max}$ (`EnvConfig.a_max` = 3 m/s², a free choice: at 1 m/s² the limited unicycle never
+# > learned to brake onto its target) integrates into the velocity state
+# > $q_{k+1} = \operatorname{clip}_{v_{max}}(q_k + a_k\Delta t)$ of Eq. (1), and the robot is
+# > commanded $(v, w) = M(\theta) q_i$, recomputed from the current heading in each of
+# > `EnvConfig.substeps` = 4 sub-steps of $\Delta t/4$ and integrated with the heading at the
+# > middle of each sub-step. The kinematic limits then clip the commands:
+# >
+# > $$|v| \le v_{max}\ (17), \qquad |w| \le w_{max}, \text{ i.e. } |\theta_{t+1} - \theta_t| \le \Delta t\, w_{max}\ (18).$$
+# >
+# > **The paper writes (18) as $|\theta_{t+1} - \theta_t| < \Delta t \cdot v_{max}$**, with a
+# > speed where a turn rate belongs (the units do not match). This project reads it as a
+# > turn-rate limit `EnvConfig.w_max` with the paper's number: $w_{max} = v_{max} = 1$ rad/s.
 #
 # ## What the turn-rate limit does
 # A sideways command at heading 0 asks for $w = q_y / d$: 1 m/s sideways needs 6.7 rad/s. With
