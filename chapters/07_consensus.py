@@ -35,10 +35,29 @@ book.show(desired_positions)
 # $s_i \leftarrow s_i + \varepsilon\big[\sum_j a_{ij}(s_j - s_i) + g_i(s^r - s_i)\big]$. The error
 # $e = s - s^r$ obeys $e \leftarrow (I - \varepsilon(L + G))e$: it converges iff every connected
 # part of the graph holds a leader and $\varepsilon < 2/\lambda_{max}(L+G)$, shrinking by
-# $\rho = \max_k |1 - \varepsilon\lambda_k|$ a step.
+# $\rho = \max_k |1 - \varepsilon\lambda_k|$ a step. Here $a_{ij} = 1$ if robots $i$ and $j$ are
+# linked in $G$ (0 otherwise), $L = \operatorname{diag}(\sum_j a_{ij}) - [a_{ij}]$ is the graph
+# Laplacian and $G = \operatorname{diag}(g_i)$ holds the leaders' gains ($g_i = 1$ for a leader).
+#
+# **One step by hand.** The 4-ring (links 1-2, 2-3, 3-4, 4-1), robot 1 the leader,
+# $\varepsilon = 0.25$, reference $x^r = 0$, and the $x$ estimates $(0.4, 0.8, 0.0, -0.4)$:
+#
+# * robot 1: neighbours 2, 4: $(0.8 - 0.4) + (-0.4 - 0.4) = -0.4$, leader term $0 - 0.4 = -0.4$;
+#   $0.4 + 0.25\cdot(-0.8) = 0.2$
+# * robot 2: neighbours 1, 3: $(0.4 - 0.8) + (0 - 0.8) = -1.2$; $0.8 - 0.3 = 0.5$
+# * robot 3: neighbours 2, 4: $(0.8 - 0) + (-0.4 - 0) = 0.4$; $0 + 0.1 = 0.1$
+# * robot 4: neighbours 3, 1: $(0 + 0.4) + (0.4 + 0.4) = 1.2$; $-0.4 + 0.3 = -0.1$
+#
+# so the estimates become $(0.2, 0.5, 0.1, -0.1)$: their distance to the reference fell from
+# 1.0 to 0.55. The code does the same (its $y$ and heading columns are all zero here):
 
 # %%
 book.show(Consensus.step)
+hand = Consensus.build(4, "ring", leaders=[0], eps=0.25)
+est = np.zeros((1, 4, 3)); est[0, :, 0] = [0.4, 0.8, 0.0, -0.4]
+after = hand.step(est, np.zeros(3))
+print("x estimates after one step:", after[0, :, 0])
+assert np.allclose(after[0, :, 0], [0.2, 0.5, 0.1, -0.1])
 rng = np.random.default_rng(0)
 ref = np.array([0.0, 0.0, 0.0])
 fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -98,7 +117,29 @@ assert np.abs(est[0, :, 2]).max() < 1e-2
 # > This project pins robot 1 to that reference (`EnvConfig.leaders`) on a ring graph
 # > (`Scenario.graph`), with every estimate starting at the reference (`initial_estimate`);
 # > average consensus (`leaders=()`) and a moving reference (`Scenario.reference_velocity`,
-# > fed forward to every robot) are the variations, both tested.
+# > fed forward to every robot) are the variations, both tested (`chapters/paper.md`, open
+# > decision 6).
+# >
+# > **In the default task consensus is a no-op.** `EnvConfig.initial_estimate = "reference"`
+# > starts every estimate *at* the true, fixed reference, so every difference in the step above
+# > is zero and the estimates never move: the targets are $(\pm1.5, \pm1.5)$ from $t = 0$, as
+# > the paper's Figs. 3-4 show. Consensus does work only with `initial_estimate="own"` (each
+# > robot starts from its own pose), a moving reference, or failing links. The check:
+
+# %%
+from formation_np.config import EnvConfig
+from formation_np.env import FormationEnv
+for init in ("reference", "own"):
+    env = FormationEnv(config=EnvConfig(robot="point", random_headings=False, initial_estimate=init))
+    env.reset(np.random.default_rng(0), random_prob=0.0)
+    start = env.est.copy()
+    for _ in range(5):
+        env.step(np.zeros((1, 4, 2)))
+    moved = float(np.abs(env.est - start).max())
+    print(f"initial_estimate={init!r}: estimates moved by at most {moved:.3f} in 5 steps")
+    assert (moved == 0.0) == (init == "reference")
+
+# %% [markdown]
 #
 # ## Exercises
 # 1. Compute the spectrum of $L + G$ for the 4-ring with one leader by hand. Which mode is slowest?
