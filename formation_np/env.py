@@ -152,6 +152,7 @@ class FormationEnv:
         edges = np.array(graph_edges(self.scenario.graph, N), int).reshape(-1, 2)
         self._edge_parity = [adjacency(N, edges[k::2]) for k in (0, 1)]
         self.prev_nearest = np.zeros((B, N))
+        self.prev_l1 = np.zeros((B, N))    # ||p^d_i - p_i||_1 before the step (progress reward)
         self._obs_map = observation_map(N, self.config.observation, self.config.robot)
         self._obs_dim = self.obs_dim
         self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
@@ -234,6 +235,8 @@ class FormationEnv:
         self._heading[0][idx], self._heading[1][idx] = heading[..., 0], heading[..., 1]
         self._set_frame(idx)
         self.prev_nearest[idx] = nearest_distances(self.p[idx])
+        err = self.p_des[idx] - self.p[idx]
+        self.prev_l1[idx] = np.abs(err[..., 0]) + np.abs(err[..., 1])
 
     def _set_frame(self, idx=None) -> None:
         """After the estimates change (of environments ``idx``, default all): cos and sin of
@@ -263,7 +266,8 @@ class FormationEnv:
         -------
         obs : (B, N, O) observations after the step (before any reset)
         reward : (B, N) Eq. (16)
-        terminal : (B, N) bool, robot i collided (its critic target must not bootstrap)
+        terminal : (B, N) bool, robot i collided and its episode ends with it (its critic target
+            must not bootstrap); all False if ``collision_ends_episode`` is off
         ended : (B,) bool, the episode of that environment is over (collision or time limit)
         info : dict with "collided" (B, N), "nearest" (B, N) nearest-neighbour distances (m)
         """
@@ -273,8 +277,14 @@ class FormationEnv:
         if not np.all(np.isfinite(action)):
             raise ValueError("action contains NaN or inf")
         cfg, sc = self.config, self.scenario
+        action = np.clip(action, -1.0, 1.0)
         # the action is given in the frame of the robot's reference estimate, like its observation
-        accel = rotate(cfg.a_max * np.clip(action, -1.0, 1.0), None, self._frame)
+        if cfg.action == "velocity":
+            # the acceleration that reaches the set-point in one step, within the limit a_max
+            q_set = clip_speed(rotate(sc.v_max * action, None, self._frame), sc.v_max)
+            accel = np.clip((q_set - self.q) / cfg.dt, -cfg.a_max, cfg.a_max)
+        else:
+            accel = rotate(cfg.a_max * action, None, self._frame)
         p_old = self.p
         if cfg.robot == "point":
             self.p, self.q = double_integrator_step(self.p, self.q, accel, cfg.dt, sc.v_max)
@@ -296,12 +306,19 @@ class FormationEnv:
         nearest = nearest_distances(self.p)
         collided = self._collided(nearest)
         err = self.p_des - self.p
-        reward = np.where(collided, cfg.collision_reward, -(np.abs(err[..., 0]) + np.abs(err[..., 1])))
-        self.prev_nearest = nearest
+        l1 = np.abs(err[..., 0]) + np.abs(err[..., 1])                    # ||e_i||_1 after the step
+        if cfg.reward == "paper":
+            reward = -l1
+        else:
+            reward = (cfg.progress_weight * (self.prev_l1 - l1) - cfg.error_weight * l1
+                      - cfg.effort_weight * (action * action).sum(-1))
+        reward = np.where(collided, cfg.collision_reward, reward)
+        self.prev_nearest, self.prev_l1 = nearest, l1
         self.t += 1
-        ended = collided.any(1) | (self.t >= cfg.episode_steps)
+        terminal = collided if cfg.collision_ends_episode else np.zeros_like(collided)
+        ended = terminal.any(1) | (self.t >= cfg.episode_steps)
         obs = self._last_obs = self.observe()
-        return obs, reward, collided, ended, {"collided": collided, "nearest": nearest}
+        return obs, reward, terminal, ended, {"collided": collided, "nearest": nearest}
 
     def _links(self) -> np.ndarray | None:
         """(B, N, N) working links this step (EnvConfig.link_dropout, switch_every), or None."""

@@ -87,6 +87,8 @@ def metrics(ro: Rollout, success_tol: float = SUCCESS_TOL, min_pair: float = MIN
     path = np.linalg.norm(np.diff(ro.p, axis=0), axis=-1).sum(0)         # (B, N)
     effort = (ro.action ** 2).sum(-1).sum(0) * ro.dt                     # (B, N)
     finite = settle[np.isfinite(settle)]
+    quality = {"steady_speed_rms": steady_speed_rms(ro), "action_sign_flip_rate": action_sign_flip_rate(ro),
+               "path_length_ratio": path_length_ratio(ro)}
     return {
         "episodes": int(final.shape[0]),
         "success_rate": float(success.mean()),
@@ -98,7 +100,98 @@ def metrics(ro: Rollout, success_tol: float = SUCCESS_TOL, min_pair: float = MIN
         "min_pair_distance": float(min_pair_per.min()),
         "path_length_mean": float(path.mean()),
         "control_effort_mean": float(effort.mean()),
+        **quality,
     }
+
+
+# ---- quality: does it come to rest, does it chatter, does it detour? --------------------------
+#: |a| below this (in units of the action's full scale) counts as no sign: an action of 1e-9
+#: that turns into -1e-9 is rounding, not chatter
+SIGN_DEADBAND = 1e-3
+#: straight-line distances are floored at this (m), so a robot that starts on its target does not
+#: score an unbounded path ratio for a few centimetres of turning
+PATH_FLOOR = 0.3
+
+
+def _second_half(x: np.ndarray) -> np.ndarray:
+    return x[x.shape[0] // 2:]
+
+
+def steady_speed_rms(ro: Rollout) -> float:
+    """RMS speed (m/s) of all robots over the second half of every rollout: 0 at rest."""
+    v = _second_half(ro.vel[1:])                                         # (T/2, B, N, 2)
+    return float(np.sqrt(np.mean(np.sum(v * v, axis=-1))))
+
+
+def action_sign_flip_rate(ro: Rollout, deadband: float = SIGN_DEADBAND) -> float:
+    """Fraction of robot-steps in the second half of the rollouts at which an action component
+    changes sign from the step before (both beyond ``deadband``): 0 for a steady action, near 1
+    for a bang-bang controller dithering about its target."""
+    a = _second_half(ro.action)                                          # (T/2, B, N, 2)
+    if a.shape[0] < 2:
+        return 0.0
+    sign = np.where(np.abs(a) > deadband, np.sign(a), 0.0)
+    flip = (sign[1:] * sign[:-1] < 0).any(-1)                            # (T/2 - 1, B, N)
+    return float(flip.mean())
+
+
+def path_length_ratio(ro: Rollout, floor: float = PATH_FLOOR) -> float:
+    """Median over robots and rollouts of the path length over the straight line from the start
+    to the final desired position (floored at ``floor`` m): 1 for a straight path."""
+    path = np.linalg.norm(np.diff(ro.p, axis=0), axis=-1).sum(0)         # (B, N)
+    straight = np.linalg.norm(ro.desired[-1] - ro.p[0], axis=-1)
+    return float(np.median(path / np.maximum(straight, floor)))
+
+
+def concat_rollouts(parts: list) -> Rollout:
+    """Rollouts of the same length and dt side by side, as one Rollout of sum(B) environments."""
+    if len({r.dt for r in parts}) != 1 or len({r.p.shape[0] for r in parts}) != 1:
+        raise ValueError("concat_rollouts needs rollouts of one length and one dt")
+    names = ("p", "theta", "vel", "desired", "action", "reward", "collided")
+    return Rollout(**{k: np.concatenate([getattr(r, k) for r in parts], 1) for k in names},
+                   dt=parts[0].dt)
+
+
+def with_noise(policy, n_agents: int, robot: str, rng: np.random.Generator, sense: float = 0.0,
+               act: float = 0.0, observation: str = "neighbours"):
+    """Wrap a policy with Gaussian sensing noise of std ``sense`` (m) on every observed position
+    (the error to the target and the relative positions) and actuation noise of std ``act``
+    (in units of a_max) on its output."""
+    from formation_np.env import observation_slices
+    sl = observation_slices(n_agents, observation, robot)
+    names = [n for n in ("error", "rel_pos", "pos") if n in sl]
+
+    def noisy(obs):
+        obs = obs.copy()
+        if sense:
+            for name in names:
+                obs[..., sl[name]] += sense * rng.standard_normal(obs[..., sl[name]].shape)
+        a = policy(obs)
+        if act:
+            a = np.clip(a + act * rng.standard_normal(a.shape), -1.0, 1.0)
+        return a
+
+    return noisy
+
+
+def evaluate_hard(policy, scenario: Scenario, config: EnvConfig, steps: int, seed: int = 0,
+                  k: int = 20) -> dict:
+    """Success of ``policy`` on every family of :mod:`formation_np.hard_starts` (k starts each):
+    ``{"families": {name: metrics}, "success_rate": over all starts}``."""
+    from formation_np.hard_starts import hard_suite
+    fams, all_ro = {}, []
+    for fam in hard_suite(scenario, k, seed):
+        parts = []
+        refs, inverse = np.unique(fam.references, axis=0, return_inverse=True)
+        for j, ref in enumerate(refs):                     # one rollout per distinct reference
+            sel = np.flatnonzero(inverse.reshape(-1) == j)
+            parts.append(rollout(policy, scenario.with_reference(ref), config, steps,
+                                 fam.starts[sel], fam.headings[sel]))
+        ro = concat_rollouts(parts)
+        fams[fam.name] = metrics(ro)
+        all_ro.append(ro)
+    out = {"families": fams, **metrics(concat_rollouts(all_ro))}
+    return out
 
 
 def random_starts(rng: np.random.Generator, k: int, scenario: Scenario, config: EnvConfig):
@@ -120,9 +213,16 @@ def print_report(d: dict, as_json: bool) -> None:
             print(f"{key:>{width}}: {v}")
 
 
-def shipped_checkpoint(robot: str) -> Path:
-    """The policy shipped in the package for ``robot``."""
-    return Path(__file__).parent / "weights" / f"{robot}.npz"
+#: the policies shipped in ``formation_np/weights``: "unicycle" and "point" (gamma = 0.001, the
+#: paper's recipe), "horizon" (the ``horizon`` preset, gamma = 0.9)
+SHIPPED = ("unicycle", "point", "horizon")
+
+
+def shipped_checkpoint(name: str) -> Path:
+    """The policy shipped in the package under ``name`` (one of ``SHIPPED``)."""
+    if name not in SHIPPED:
+        raise ValueError(f"unknown shipped policy {name!r}; choose one of {SHIPPED}")
+    return Path(__file__).parent / "weights" / f"{name}.npz"
 
 
 def load_policy(path):
@@ -140,9 +240,15 @@ def load_policy(path):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m formation_np.evaluate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", help="checkpoint .npz (default: the weights shipped for --robot)")
-    ap.add_argument("--scenario", default="paper", help="paper | random | path to a scenario JSON file")
-    ap.add_argument("--robot", default="unicycle", choices=["unicycle", "point"])
+    ap.add_argument("--checkpoint", help="checkpoint .npz (overrides --policy)")
+    ap.add_argument("--policy", default=None,
+                    help=f"a shipped policy: {' | '.join(SHIPPED)} (default: unicycle, or --robot's)")
+    ap.add_argument("--scenario", default="paper",
+                    help="paper | random | hard (the families of formation_np.hard_starts) | a scenario JSON file")
+    ap.add_argument("--robot", default=None, choices=["unicycle", "point"],
+                    help="the robot model (default: the one the policy was trained on)")
+    ap.add_argument("--sense-noise", type=float, default=0.0, metavar="SIGMA",
+                    help="Gaussian noise (m) on every position a robot observes (default 0)")
     ap.add_argument("--episodes", type=int, default=None,
                     help="rollouts (default: 1 for the paper start, 100 for random starts)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random starts")
@@ -154,10 +260,15 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     try:
-        path = args.checkpoint or shipped_checkpoint(args.robot)
+        if args.policy is not None and args.policy not in SHIPPED:
+            raise ValueError(f"--policy must be one of {', '.join(SHIPPED)}, got {args.policy!r}")
+        if not (np.isfinite(args.sense_noise) and 0.0 <= args.sense_noise <= 10.0):
+            raise ValueError(f"--sense-noise must be a standard deviation in [0, 10] m, got {args.sense_noise}")
+        path = args.checkpoint or shipped_checkpoint(args.policy or args.robot or "unicycle")
         policy, cfg, meta = load_policy(path)
+        args.robot = args.robot or cfg.env.robot
         env_cfg = cfg.env.replace(robot=args.robot)
-        if args.scenario in ("paper", "random"):
+        if args.scenario in ("paper", "random", "hard"):
             scenario = paper_scenario()
         else:
             scenario = load_scenario(args.scenario)
@@ -189,10 +300,24 @@ def main(argv=None) -> int:
         headings = headings + th
     if args.controller != "learned":
         from formation_np.baselines import CONTROLLERS
+        env_cfg = env_cfg.replace(action="acceleration")       # the baselines' own interface
         policy = CONTROLLERS[args.controller](env_cfg)
-    m = metrics(rollout(policy, scenario, env_cfg, steps, starts, headings))
+    if args.sense_noise:
+        policy = with_noise(policy, scenario.n_agents, env_cfg.robot, np.random.default_rng([args.seed, 1]),
+                            args.sense_noise, observation=env_cfg.observation)
+    if args.scenario == "hard":
+        m = evaluate_hard(policy, scenario, env_cfg, steps, args.seed, k=args.episodes or 20)
+    else:
+        m = metrics(rollout(policy, scenario, env_cfg, steps, starts, headings))
     m.update(controller=args.controller, checkpoint=str(path) if args.controller == "learned" else None,
-             robot=args.robot, scenario=args.scenario, steps=steps)
+             robot=args.robot, scenario=args.scenario, steps=steps, sense_noise=args.sense_noise)
+    if args.scenario == "hard" and not args.json:
+        fams = m.pop("families")
+        print(f"{'family':>18}  success  final err max (m)  min pair (m)")
+        for name, f in fams.items():
+            print(f"{name:>18}  {f['success_rate']:7.2f}  {f['final_error_max']:17.3f}  {f['min_pair_distance']:12.3f}")
+        print(f"{'overall':>18}  {m['success_rate']:7.2f}")
+        return 0
     print_report(m, args.json)
     return 0
 
