@@ -16,6 +16,16 @@
 #
 # `formation_np.env.FormationEnv` steps B environments at once (arrays $(B, N, \dots)$):
 # actions → accelerations → velocity state → point or unicycle → consensus → Eq. (15) → Eq. (16).
+# In formulas, for robot $i$ with policy output $u_i \in [-1, 1]^2$ (given in the frame of its
+# reference estimate, angle $\theta_{ci}$):
+#
+# $$a_i = a_{max} R(\theta_{ci})\,\operatorname{clip}(u_i, -1, 1),\qquad
+# q_i \leftarrow \operatorname{clip}_{v_{max}}(q_i + a_i \Delta t),$$
+#
+# then the point moves by $q_i\Delta t$ (chapter 01) or the unicycle is driven by
+# $(v, w) = M(\theta_i) q_i$ within (17), (18) (chapter 06); the estimates take one consensus
+# step (chapter 07), $p^d_i$ follows from (15), and the reward (16) is computed on the *new*
+# positions. An episode ends when any robot collides or after `episode_steps` = 60 steps.
 
 # %%
 import numpy as np
@@ -40,10 +50,27 @@ for rule in ("literal", "deepening"):
     print(f"{rule:>9}: episode ended at step 1? {bool(ended[0])}; rewards {np.round(r[0], 2)}")
 
 # %% [markdown]
+# **One reward of (16) by hand.** From the paper's start, with zero actions on the point model,
+# nobody moves in the first step. Robot 1 stands at $(-1.83, -1.82)$ and its target is
+# $(1.5, 1.5)$, so $r_1 = -(|{-1.83} - 1.5| + |{-1.82} - 1.5|) = -(3.33 + 3.32) = -6.65$. Its
+# nearest neighbour, robot 3 at $(-2.01, 2.135)$, is 3.96 m away, far outside $d_i$. The
+# environment agrees (rewards are indexed from 0):
+
+# %%
+env = FormationEnv(config=EnvConfig(robot="point", random_headings=False))
+env.reset(rng, random_prob=0.0)
+_, r, _, _, info = env.step(np.zeros((1, 4, 2)))
+print(f"r_1 = {r[0, 0]:.2f}; robot 1's nearest neighbour at {info['nearest'][0, 0]:.2f} m")
+assert np.isclose(r[0, 0], -(abs(-1.83 - 1.5) + abs(-1.82 - 1.5)))
+
+# %% [markdown]
 # > **What the paper does not say.** How (16) treats a start inside the safe distance. The
 # > default rule, "deepening", counts a collision only when $L < d_i$ *and* $L$ shrank since
 # > the last step: robots may separate from a close start, but every approach into the safe zone
-# > is still punished. Only the colliding robots get −10; the episode ends for all.
+# > is still punished (`EnvConfig.collision_rule`; `chapters/paper.md`, open decision 4). Only
+# > the colliding robots get −10 (`collision_reward`); the episode ends for all. With $L_t$ robot
+# > $i$'s nearest-neighbour distance after step $t$, the rule is
+# > $\text{collided}_i = (L_t < d_i) \wedge (L_t < L_{t-1})$.
 #
 # A head-on pair triggers it:
 
@@ -84,15 +111,15 @@ for k, row in enumerate(L[:9]):
 
 # %% [markdown]
 # ## Every open choice, as a named setting
-# PAPER.md §6 lists what the paper leaves open. Each is a field of `EnvConfig` or `TrainConfig`
-# with its reason in the docstring:
+# `chapters/paper.md` (its last section) lists what the paper leaves open. Each is a field of
+# `EnvConfig` or `TrainConfig` with its reason in the docstring:
 
 # %%
 for name, doc in field_docs(EnvConfig).items():
     print(f"EnvConfig.{name} = {getattr(EnvConfig(), name)!r}\n    {doc[:160]}{'...' if len(doc) > 160 else ''}")
 
 # %% [markdown]
-# | PAPER.md §6 | setting |
+# | open decision (`chapters/paper.md`) | setting |
 # |---|---|
 # | 1 time step | `EnvConfig.dt = 0.2` s, `episode_steps = 60` |
 # | 2 linearisation input | `EnvConfig.robot`: policy → $a_i$ → $q_i$ → $(v,w) = M(\theta)q_i$ → limits; `a_max`, `w_max` |
