@@ -129,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", default="figures/ablation.png")
     ap.add_argument("--json", default="figures/ablation.json")
     args = ap.parse_args(argv)
+    import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
     out, seeds = Path(args.out), list(range(args.seeds))
     run_all(args.preset, seeds, args.transitions, args.jobs, out)
     summary = {"command": "python -m formation_np.ablation " + " ".join(argv if argv is not None else sys.argv[1:]),

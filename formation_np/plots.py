@@ -6,15 +6,14 @@ Robots are labelled robot1..robot4 as in the paper.
 """
 from __future__ import annotations
 
-import matplotlib
+# No matplotlib.use() here: the backend is the caller's choice (a notebook's inline backend, the
+# CLIs' Agg, which they select in their main()).
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
-
-from formation_np.consensus import desired_positions  # noqa: E402
+from formation_np.consensus import desired_positions
 
 COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
           "tab:pink", "tab:gray"]

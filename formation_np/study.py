@@ -105,6 +105,7 @@ def main(argv=None) -> int:
                          "and export them into --runs")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
+    import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
     import matplotlib.pyplot as plt
 
     from formation_np import plots

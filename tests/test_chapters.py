@@ -31,3 +31,29 @@ def test_chapter_converts_to_notebook(chapter):
     text = chapter.read_text()
     assert "## Exercises" in text and "from formation_np" in text
     assert "What the paper does not say" in text or chapter.name.startswith("02")
+
+
+# Every chapter as a notebook in a real kernel (jupytext -> nbformat -> nbclient + ipykernel),
+# in smoke mode, as a student opens it: from the repository root and from chapters/. Each must
+# show at least one figure inline (an image/png output), which a kernel-wide
+# matplotlib.use("Agg") at import or a book.save that only writes files would break.
+NOTEBOOK_RUNS = [(c, "root") for c in CHAPTERS] + [(c, "chapters") for c in CHAPTERS]
+
+
+@pytest.mark.parametrize("chapter, where", NOTEBOOK_RUNS, ids=lambda v: getattr(v, "stem", v))
+def test_chapter_runs_as_a_notebook_and_shows_figures(chapter, where, tmp_path, monkeypatch):
+    import nbclient
+    import nbformat
+    nb = jupytext.read(chapter)
+    cwd = ROOT if where == "root" else ROOT / "chapters"
+    monkeypatch.setenv("FORMATION_NP_SMOKE", "1")
+    monkeypatch.setenv("FORMATION_NP_BOOK_OUT", str(tmp_path))
+    monkeypatch.delenv("MPLBACKEND", raising=False)          # the kernel's own inline backend
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)  # book sets one thread itself
+    client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
+                                     resources={"metadata": {"path": str(cwd)}})
+    client.execute()
+    nbformat.validate(nb)
+    pngs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+            if "image/png" in o.get("data", {})]
+    assert pngs, f"{chapter.name} shows no figure inline (run from {where})"
