@@ -1,23 +1,45 @@
-"""Checkpoints: ``.npz`` files with no pickle, written atomically, versioned.
+"""Checkpoints: ``.npz`` files with no pickle, written atomically, versioned, read defensively.
 
 A checkpoint holds every array of :meth:`formation_np.maddpg.MADDPG.arrays` (or only the actors,
-for shipped policies), the :class:`~formation_np.config.TrainConfig` as JSON, the scenario's
-size, and ``format_version``. Loading refuses a different version, missing arrays, or shapes
-that do not fit, with a message that says which.
+for shipped policies), the :class:`~formation_np.config.TrainConfig` as JSON, a JSON ``meta``
+(the scenario's size ``n_agents``, ``obs_dim``, counters), ``format_version``, and for a
+resumable training state (:mod:`formation_np.train`) the extra arrays its caller asks for.
+
+Writing: to a temporary file in the same folder (named ``.NAME.*.tmp.npz``), flushed to disk,
+then renamed over the target (``os.replace`` is atomic on POSIX: a reader, or a run killed at
+any moment, sees the old file or the new one, never half of one). The file's mode follows the
+umask, like any file the user creates. :func:`clean_temporaries` removes the temporaries a
+killed writer left behind.
+
+Reading refuses, with a ValueError that says which: a file that is not a zip or is truncated;
+a wrong ``format_version``; unreadable or mistyped configuration or metadata; an array of the
+wrong dtype (only float32 / float64 weights; integer counters), of the wrong shape for the
+configuration (checked in the member's header *before* its data is read), declaring more bytes
+than it should (a "zip bomb"), or holding NaN or inf. Only the expected members are read:
+anything else in the archive is ignored without being decompressed.
 """
 from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
+import zipfile
+import zlib
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from formation_np.cli import finite_or_none
 from formation_np.config import EnvConfig, TrainConfig
 
 FORMAT_VERSION = 1
+#: largest configuration or metadata member, bytes (they are a few kB)
+MAX_META_BYTES = 1 << 20
+#: largest sum of the declared sizes of the arrays read from one checkpoint, bytes
+MAX_TOTAL_BYTES = 16 << 30
+NETWORKS = ("actors", "critics", "approx")
+_LEARNER_KINDS = {"params": "f", "target": "f", "adam.m": "f", "adam.v": "f", "adam.t": "i"}
 
 
 def config_to_json(cfg: TrainConfig) -> str:
@@ -25,55 +47,200 @@ def config_to_json(cfg: TrainConfig) -> str:
 
 
 def config_from_json(text: str) -> TrainConfig:
+    """The TrainConfig written by :func:`config_to_json` (every field type-checked again)."""
     d = json.loads(text)
-    env = d.pop("env")
-    env["leaders"] = tuple(env["leaders"])
-    d["hidden"] = tuple(d["hidden"])
+    if not isinstance(d, dict) or not isinstance(d.get("env"), dict):
+        raise ValueError("the configuration must be a JSON object with an 'env' object")
+    env = dict(d.pop("env"))
+    for key, holder in (("leaders", env), ("hidden", d)):
+        if isinstance(holder.get(key), list):
+            holder[key] = tuple(holder[key])
     return TrainConfig(env=EnvConfig(**env), **d)
 
 
-def save(path, arrays: dict, config: TrainConfig, meta: dict | None = None) -> Path:
+def learner_shapes(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int = 2) -> dict:
+    """Shape of every array of :meth:`MADDPG.arrays` for this configuration: name -> shape.
+
+    Each network block is (K, P) with P = sum over layers of (in + 1) out (weights and biases,
+    :class:`formation_np.nn.MLP`); K = N actors, N critics, N (N - 1) approximators."""
+    N, O, A, H = int(n_agents), int(obs_dim), int(act_dim), tuple(config.hidden)
+    critic_in = N * (O + A) if getattr(config, "critic_input", "joint") == "joint" else O + A
+    sizes = {"actors": ((O, *H, A), N), "critics": ((critic_in, *H, 1), N),
+             "approx": ((O, *H, 2 * A), N * (N - 1))}
+    out = {}
+    for name, (widths, K) in sizes.items():
+        P = sum(i * o + o for i, o in zip(widths[:-1], widths[1:]))
+        for part in ("params", "target", "adam.m", "adam.v"):
+            out[f"{name}.{part}"] = (K, P)
+        out[f"{name}.adam.t"] = ()
+    out["updates"] = ()
+    return out
+
+
+# ---- writing ------------------------------------------------------------------------------------
+def save(path, arrays: dict, config: TrainConfig, meta: dict | None = None,
+         compress: bool = True) -> Path:
     """Write ``arrays`` (name -> ndarray), the config and ``meta`` (JSON-able) to ``path``, atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {k: np.asarray(v) for k, v in arrays.items()}
     payload["format_version"] = np.array(FORMAT_VERSION)
     payload["config_json"] = np.array(config_to_json(config))
-    payload["meta_json"] = np.array(json.dumps(meta or {}, sort_keys=True))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
-    os.close(fd)
+    # strict JSON: a NaN (e.g. a loss not yet measured) is written as null
+    payload["meta_json"] = np.array(json.dumps(finite_or_none(meta or {}), sort_keys=True, allow_nan=False))
+    tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp.npz"
+    # O_EXCL: never write through an existing file or symlink; mode 0o666 minus the umask
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **payload)
-        os.chmod(tmp, 0o644)      # mkstemp makes it private; a checkpoint is an ordinary file
-        os.replace(tmp, path)     # atomic on POSIX: a reader sees the old file or the new one
+        with os.fdopen(fd, "wb") as f:
+            (np.savez_compressed if compress else np.savez)(f, **payload)
+            f.flush()
+            os.fsync(f.fileno())      # the data is on disk before the rename makes it the file
+        os.replace(tmp, path)         # atomic on POSIX: a reader sees the old file or the new one
     finally:
-        if os.path.exists(tmp):
+        if os.path.lexists(tmp):
             os.unlink(tmp)
     return path
 
 
-def load(path):
-    """Read a checkpoint; returns ``(arrays, config, meta)``. Raises ValueError if unusable."""
+def clean_temporaries(folder) -> list:
+    """Remove the temporary files that writers killed mid-write left in ``folder``
+    (``.*.tmp.npz``); returns their paths. Call it only while no other writer uses the folder."""
+    removed = []
+    for p in Path(folder).glob(".*.tmp.npz"):
+        if p.is_file() or p.is_symlink():
+            p.unlink()
+            removed.append(p)
+    return removed
+
+
+# ---- reading ------------------------------------------------------------------------------------
+def _header(z: zipfile.ZipFile, info: zipfile.ZipInfo):
+    """(shape, dtype) from the .npy header of member ``info``, reading only the header."""
+    with z.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise ValueError(f"unsupported .npy version {version}")
+    return shape, dtype
+
+
+def _read(z: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
+    with z.open(info) as f:
+        return np.lib.format.read_array(f, allow_pickle=False)
+
+
+def _text(z: zipfile.ZipFile, members: dict, name: str, path) -> str:
+    info = members.get(name)
+    if info is None:
+        raise ValueError(f"checkpoint {path} has no {name}: not a formation_np checkpoint")
+    if info.file_size > MAX_META_BYTES:
+        raise ValueError(f"checkpoint {path}: {name} declares {info.file_size} bytes, more than "
+                         f"the {MAX_META_BYTES} a configuration may hold")
+    shape, dtype = _header(z, info)
+    if shape != () or dtype.kind != "U":
+        raise ValueError(f"checkpoint {path}: {name} must be a text scalar, got {dtype} {shape}")
+    return str(_read(z, info))
+
+
+def _check_meta(meta, path) -> None:
+    if not isinstance(meta, dict):
+        raise ValueError(f"checkpoint {path}: meta_json must be a JSON object")
+    for key, low in (("n_agents", 2), ("obs_dim", 1), ("transitions", 0), ("episodes", 0), ("seed", 0)):
+        if key in meta:
+            v = meta[key]
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise ValueError(f"checkpoint {path}: meta {key!r} must be an integer >= {low}, got {v!r}")
+    for key in ("rng_state", "best", "eval"):
+        if key in meta and meta[key] is not None and not isinstance(meta[key], dict):
+            raise ValueError(f"checkpoint {path}: meta {key!r} must be a JSON object")
+
+
+def load(path, extra: dict | None = None):
+    """Read a checkpoint; returns ``(arrays, config, meta)``. Raises ValueError if unusable.
+
+    The arrays read are the learner's (:func:`learner_shapes`; a policy-only file holds just
+    ``actors.params``) and those named in ``extra``: name -> (shape, kinds), ``shape`` a tuple
+    whose None entries are free (bounded by ``MAX_TOTAL_BYTES``), ``kinds`` the allowed dtype
+    kinds ("f" float32/float64, "i" integer, "b" bool). Arrays absent from the file are absent
+    from the result (the caller says whether that matters); unknown members are not read.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"checkpoint {path} does not exist")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as e:
-        raise ValueError(f"checkpoint {path} is not a readable .npz file ({e})") from None
-    if "format_version" not in data:
+        with zipfile.ZipFile(path) as z:
+            return _load(z, path, extra or {})
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError, KeyError,
+            RuntimeError) as e:
+        raise ValueError(f"checkpoint {path} is not a readable .npz file (truncated or damaged: "
+                         f"{type(e).__name__}: {e})") from None
+
+
+def _load(z: zipfile.ZipFile, path: Path, extra: dict):
+    members = {i.filename[:-4]: i for i in z.infolist() if i.filename.endswith(".npy")}
+    if "format_version" not in members:
         raise ValueError(f"checkpoint {path} has no format_version: not a formation_np checkpoint")
-    version = int(data.pop("format_version"))
+    info = members["format_version"]
+    shape, dtype = _header(z, info)
+    if shape != () or dtype.kind not in "iu" or info.file_size > 1024:
+        raise ValueError(f"checkpoint {path}: format_version must be an integer scalar")
+    version = int(_read(z, info))
     if version != FORMAT_VERSION:
         raise ValueError(f"checkpoint {path} has format version {version}; this formation_np "
                          f"reads version {FORMAT_VERSION}")
     try:
-        config = config_from_json(str(data.pop("config_json")))
-        meta = json.loads(str(data.pop("meta_json")))
-    except (KeyError, TypeError, ValueError) as e:
+        config = config_from_json(_text(z, members, "config_json", path))
+    except (TypeError, ValueError, AttributeError) as e:
         raise ValueError(f"checkpoint {path} has an unreadable configuration ({e})") from None
+    try:
+        meta = json.loads(_text(z, members, "meta_json", path))
+    except ValueError as e:
+        raise ValueError(f"checkpoint {path} has unreadable metadata ({e})") from None
+    _check_meta(meta, path)
+    specs = {}
+    if "n_agents" in meta and "obs_dim" in meta:
+        shapes = learner_shapes(config, meta["n_agents"], meta["obs_dim"])
+    else:       # no sizes to check against: the shapes are checked when the arrays are loaded
+        shapes = {f"{n}.{p}": (None, None) if k == "f" else () for n in NETWORKS
+                  for p, k in _LEARNER_KINDS.items()}
+        shapes["updates"] = ()
+    for name, shape in shapes.items():
+        part = name.split(".", 1)[1] if "." in name else name
+        specs[name] = (shape, _LEARNER_KINDS.get(part, "i"))
+    specs.update(extra)
+    total, data = 0, {}
+    for name, (want, kinds) in specs.items():
+        info = members.get(name)
+        if info is None:
+            continue
+        shape, dtype = _header(z, info)
+        bad_dtype = dtype.kind not in kinds or (dtype.kind == "f" and dtype.itemsize not in (4, 8)) \
+            or dtype.hasobject
+        if bad_dtype:
+            allowed = {"f": "float32/float64", "i": "integer", "b": "bool"}
+            raise ValueError(f"checkpoint {path}: array {name!r} has dtype {dtype}; expected "
+                             f"{' or '.join(allowed.get(k, k) for k in kinds)}")
+        if len(shape) != len(want) or any(w is not None and s != w for s, w in zip(shape, want)):
+            raise ValueError(f"checkpoint {path}: array {name!r} has shape {shape}, this "
+                             f"configuration needs {tuple('any' if w is None else w for w in want)}")
+        nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        total += nbytes
+        if nbytes > info.file_size or total > MAX_TOTAL_BYTES:
+            raise ValueError(f"checkpoint {path}: array {name!r} declares {nbytes} bytes "
+                             f"({'more than its member holds' if nbytes > info.file_size else 'beyond the bound of ' + str(MAX_TOTAL_BYTES)})")
+        if info.file_size > nbytes + 65536:             # the .npy header is a few hundred bytes
+            raise ValueError(f"checkpoint {path}: member {name!r} declares {info.file_size} bytes "
+                             f"for an array of {nbytes}")
+        a = _read(z, info)
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise ValueError(f"checkpoint {path}: array {name!r} contains NaN or inf")
+        if a.dtype.kind in "iu" and a.size and a.min() < 0:
+            raise ValueError(f"checkpoint {path}: array {name!r} holds a negative count")
+        data[name] = a
     return data, config, meta
 
 
@@ -82,5 +249,7 @@ def export_policy(src, dst) -> Path:
     the target actors if ``config.deploy_target_actor``, else the live ones."""
     arrays, config, meta = load(src)
     key = "actors.target" if config.deploy_target_actor else "actors.params"
+    if key not in arrays:
+        raise ValueError(f"checkpoint {src} has no array {key!r}")
     keep = {"actors.params": arrays[key].astype(np.float32)}
     return save(dst, keep, config, {k: meta[k] for k in ("n_agents", "obs_dim", "eval", "seed") if k in meta})

@@ -149,6 +149,10 @@ def _choice(name: str, value, allowed) -> None:
         raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
 
 
+#: float fields for which +inf has a meaning (grad_clip = inf: no clipping)
+_MAY_BE_INFINITE = ("grad_clip",)
+
+
 def _check_types(obj) -> None:
     """Every field of a config dataclass holds its declared type: bool a bool, int an integer
     (not a bool, not 2.0), float a finite number, str a string, tuple a tuple of integers (a list
@@ -169,7 +173,7 @@ def _check_types(obj) -> None:
         if kind == "float":
             if not isinstance(v, Real) or isinstance(v, (bool, _np_bool())):
                 raise TypeError(f"{f.name} must be a number, got {v!r}")
-            if not math.isfinite(v):
+            if not math.isfinite(v) and not (f.name in _MAY_BE_INFINITE and v == math.inf):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
         if kind == "str" and not isinstance(v, str):
             raise TypeError(f"{f.name} must be a string, got {v!r}")
