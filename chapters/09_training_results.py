@@ -50,17 +50,71 @@ print(book.save(plots.trajectories(ro), "09_trajectories.png"))
 
 # %% [markdown]
 # ## Fig. 2: the learning curve of the shipped run
+# **What the "episode reward" is.** Training (`formation_np.train`) logs one number per
+# finished episode in `episodes.csv`: the sum, over the steps of that episode, of the mean of
+# the four robots' rewards (16),
+#
+# $$R_{ep} = \sum_{t=1}^{T_{ep}} \frac1N \sum_{i=1}^N r_i^t, \qquad T_{ep} \le 60,$$
+#
+# undiscounted, with the raw rewards of (16) (not the critic's scaled ones). A 60-step episode
+# that stands still at the paper's start scores about $60 \cdot (-6.2) = -372$; one that ends in
+# a collision after a few steps scores only those few steps.
 
 # %%
-rewards = episode_rewards(shipped_log("unicycle"))
+import csv
+
+import matplotlib.pyplot as plt
+
+log = shipped_log("unicycle")
+rewards = episode_rewards(log)
+with open(log) as f:
+    ep_rows = list(csv.DictReader(f))
+collided = np.array([int(r["collided"]) for r in ep_rows])
+ep_transitions = np.array([int(r["transitions"]) for r in ep_rows])
+n_first = int((ep_transitions == ep_transitions[0]).sum())
+print(f"the first {n_first} episodes all end at the first vector step, {collided[:n_first].mean():.0%} "
+      f"in a collision, mean reward {rewards[:n_first].mean():.1f}")
+early = slice(0, 400)
+print(f"first 400 episodes: median reward {np.median(rewards[early][collided[early] == 1]):.0f} if it ended in a "
+      f"collision, {np.median(rewards[early][collided[early] == 0]):.0f} if it ran to 60 steps")
 print(book.save(plots.learning_curve({"unicycle preset": [rewards]}, window=200), "09_learning_curve.png"))
 
 # %% [markdown]
-# The paper's curve climbs from about −250 to near 0 over 5000 episodes. Ours climbs quickly
-# and then stays near −55: the episode reward sums the L1 error over all 60 steps, and most of
-# it is paid *on the way* across the arena, which no policy can avoid. The curve is an honest
-# sum; the success criterion below is what says the task is solved.
-#
+# The paper's curve climbs from about −250 to near 0 over 5000 episodes. Ours first **falls**:
+# the first episodes to finish are the ones that collide within a few steps (random actions
+# during the warm-up, random starts), and they score little because they are short; the
+# trailing mean sinks as the full-length random episodes (about −300) arrive. Then it climbs
+# within ~600 episodes as the robots learn to cross, and stays near −55 to −60. It does not
+# climb further because most of the L1 error is paid *on the way* across the arena, which no
+# policy can avoid, and because every collision that training removes makes an episode longer,
+# hence more negative. So the reward curve is an honest sum but a poor progress bar. What a
+# reader wants is the periodic deterministic evaluation (`evals.csv`, written every
+# `eval_every` = 10,000 transitions): the success rate on 50 fixed random starts, and whether
+# the paper's start passes the strict criterion (every robot within 0.1 m, no pair below 0.4 m):
+
+# %%
+evals_csv = log.with_name("unicycle_evals.csv")
+with open(evals_csv) as f:
+    ev = list(csv.DictReader(f))
+ev_t = np.array([int(e["transitions"]) for e in ev])
+random_success = np.array([float(e["random_success"]) for e in ev])
+paper_strict = np.array([float(e["paper_strict"]) for e in ev])
+fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
+ax0.plot(ep_transitions, plots.moving_average(rewards, 200))
+ax0.set_ylabel("episode reward\n(mean of 200)"); ax0.grid(alpha=0.3)
+ax1.plot(ev_t, random_success, "o-", ms=3, label="success on 50 random starts")
+ax1.step(ev_t, paper_strict, where="mid", color="k", alpha=0.6, label="paper start passes (strict)")
+ax1.set_xlabel("transitions"); ax1.set_ylabel("evaluation"); ax1.set_ylim(-0.05, 1.05)
+ax1.grid(alpha=0.3); ax1.legend(fontsize=8, loc="lower right")
+fig.tight_layout()
+print(book.save(fig, "09_learning_curve_with_evals.png"))
+first = int(ev_t[np.argmax(paper_strict > 0)])
+print(f"first strict pass from the paper start after {first} transitions; "
+      f"{paper_strict[ev_t >= first].mean():.0%} of the evaluations from then on pass; "
+      f"best random-start success {random_success.max():.0%}")
+assert paper_strict.max() == 1.0
+
+# %% [markdown]
 # ## Random starts and a shifted, rotated formation
 
 # %%
@@ -80,14 +134,43 @@ print(f"shifted by ({x}, {y}) m, turned {t} rad: final error max {sh['final_erro
 # %% [markdown]
 # ## γ = 0.001, Table I's rates, and the ablation
 # Measured runs are summarised in `figures/README.md` and `figures/study.md` with the commands
-# that made them. In short: **γ = 0.001 works** because the reward (16) is computed on the next state, so a
-# nearly myopic critic is a one-step look-ahead of the very quantity to minimise, including the
-# −10 a step would cause; a standard γ must learn a long-horizon value from a sparse
-# collision signal. The ablation of the paper's claim — estimated against true policies — is
-# in `figures/ablation.json` (`python -m formation_np.ablation`):
+# that made them. In short: **γ = 0.001 works** because the reward (16) is computed on the next
+# state, so a nearly myopic critic is a one-step look-ahead of the very quantity to minimise,
+# including the −10 a step would cause; a standard γ must learn a long-horizon value from a
+# sparse collision signal (what longer horizons did here: `chapters/paper.md`, open decision 3).
+#
+# **Why the ablation at γ = 0.001 cannot show what estimation buys.** The critic target is
+# $y_i = c\,r_i + \gamma(1 - d_i)\,Q'_i(s', a')$, and the other robots' policies, true or
+# estimated, enter it *only* through $a'$ inside the bootstrap term. Where the reward changes
+# slowly, $Q' \approx c\,r/(1-\gamma)$, so the bootstrap term is a fraction $\gamma$ of $y$:
 
 # %%
-ablation = Path("figures") / "ablation.json"
+c, r = PRESETS["unicycle"].reward_scale, -6.0            # a typical step's reward of (16)
+for gamma in (0.001, 0.9, 0.95):
+    q_next = c * r / (1 - gamma)                          # the fixed point of y = c r + gamma Q'
+    y = c * r + gamma * q_next
+    print(f"gamma = {gamma}: bootstrap term {gamma * q_next:.4f} of the target {y:.4f} "
+          f"({gamma * q_next / y:.1%})")
+    assert np.isclose(gamma * q_next / y, gamma)
+
+# %% [markdown]
+# At the paper's γ the bootstrap term is about 0.1 % of the target: replacing the estimated
+# policies by the true ones moves $y$ by about $10^{-5}$ (relative), measured here, far below
+# the noise of training. **So the ablation below, run at γ = 0.001, cannot show what policy
+# estimation buys**: whatever difference its two arms show cannot come from the targets' use of
+# the estimates, which changes them by ~$10^{-5}$, and three seeds an arm cannot tell
+# run-to-run variation from anything else (training is chaotic: a change in the fifth digit of
+# one update sends two runs apart). It is shown because it is the paper's setting, not as
+# evidence for the paper's claim.
+#
+# The ablation of the paper's claim — estimated against true policies in (13) — is in
+# `figures/ablation.json` (`python -m formation_np.ablation`):
+
+# %%
+import formation_np
+
+FIGURES = Path(formation_np.__file__).resolve().parent.parent / "figures"   # from any working directory
+ablation = FIGURES / "ablation.json"
 if ablation.exists():
     data = json.loads(ablation.read_text())
     print("made by:", data["command"])
@@ -97,9 +180,16 @@ if ablation.exists():
         print(f"{variant:>9} policies: first paper-start success after {first} transitions; "
               f"best random-start success {best}")
 else:
-    print("figures/ablation.json not found (run from the repository root, or run python -m formation_np.ablation)")
+    print(f"{ablation} not found (an installed copy without the repository's figures/; "
+          "run python -m formation_np.ablation)")
 
 # %% [markdown]
+# > **Longer horizons: where estimation could matter (to be extended).** *This paragraph is a
+# > placeholder for the ablation at a longer horizon (γ = 0.9 with the reshaped reward of
+# > `chapters/paper.md`, open decision 3), where the bootstrap term is most of the target and
+# > the others' policies do enter it. Its results will be added here with the command that
+# > made them.*
+#
 # > **What the paper does not say.** How long training takes and which checkpoint to keep. The
 # > paper reports 500,000 episodes; here a few hundred thousand transitions (a few thousand
 # > episodes of 32 parallel environments) suffice. A policy's quality swings from one
