@@ -1,0 +1,111 @@
+"""The plain reference (formation_np.plain) computes what the fast learner (formation_np.maddpg)
+computes: 20 updates from the same parameters on the same batches, float64, agree to 1e-10 on
+every network, target and Adam moment."""
+import numpy as np
+import pytest
+
+from formation_np import plain
+from formation_np.config import preset
+from formation_np.maddpg import MADDPG
+from formation_np.replay import Batch
+
+N, O, A, S = 3, 5, 2, 16
+
+
+def make(seed, **changes):
+    cfg = preset("smoke").replace(**{"dtype": "float64", "hidden": (8, 7), "grad_clip": 0.05,
+                                     **changes})
+    fast = MADDPG(N, O, A, cfg, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed + 1)
+    for net in (fast.actors, fast.critics, fast.approx):            # O(1) outputs, not ~3e-3
+        net.params[:] = rng.uniform(-0.5, 0.5, net.params.shape)
+    for name in ("actors", "critics", "approx"):
+        fast.targets[name].params[:] = getattr(fast, name).params
+    return fast, plain.Agents.from_fast(fast), rng
+
+
+def batch(rng):
+    return Batch(rng.standard_normal((S, N, O)), rng.uniform(-0.95, 0.95, (S, N, A)),
+                 rng.standard_normal((S, N)), rng.standard_normal((S, N, O)),
+                 (rng.random((S, N)) < 0.25).astype(float))
+
+
+def flat(net: plain.Net) -> np.ndarray:
+    """A plain net in the fast layout: per layer [W; b] (in + 1, out), flattened, concatenated."""
+    return np.concatenate([np.vstack([W, b[None]]).ravel() for W, b in zip(net.W, net.b)])
+
+
+def flat_list(arrays: list) -> np.ndarray:
+    """Adam moments listed as W_1, b_1, W_2, ... in the fast layout."""
+    return np.concatenate([np.vstack([W, b[None]]).ravel() for W, b in zip(arrays[::2], arrays[1::2])])
+
+
+def compare(fast, ref, trained_approx=True):
+    worst = 0.0
+    N = fast.N
+    groups = {"actors": (ref.actor, ref.actor_t, ref.actor_opt),
+              "critics": (ref.critic, ref.critic_t, ref.critic_opt),
+              "approx": ([ref.approx[i][int(j)] for i in range(N) for j in fast.others[i]],
+                         [ref.approx_t[i][int(j)] for i in range(N) for j in fast.others[i]],
+                         [ref.approx_opt[i][int(j)] for i in range(N) for j in fast.others[i]])}
+    for name, (nets, targets, opts) in groups.items():
+        live, tgt, st = getattr(fast, name).params, fast.targets[name].params, fast.opts[name].state()
+        for k, (n, t, o) in enumerate(zip(nets, targets, opts)):
+            for a, b in ((live[k], flat(n)), (tgt[k], flat(t)), (st["m"][k], flat_list(o.m)),
+                         (st["v"][k], flat_list(o.v))):
+                worst = max(worst, float(np.abs(a - b).max()))
+            assert o.t == int(st["t"])
+    return worst
+
+
+@pytest.mark.parametrize("changes", [{}, {"policy_estimation": False}, {"critic_input": "own"},
+                                     {"absorbing_collision": False},
+                                     {"critic_input": "own", "policy_estimation": False}],
+                         ids=["estimation", "true-targets", "own-critic", "terminal-y", "own-no-pe"])
+def test_plain_and_fast_agree_for_20_updates(changes):
+    fast, ref, rng = make(7, **changes)
+    assert compare(fast, ref) == 0.0
+    moved = 0.0
+    start = fast.actors.params.copy()
+    for _ in range(20):
+        b = batch(rng)
+        fast.update(b)
+        plain.update(ref, *b)
+        assert compare(fast, ref) < 1e-10
+    moved = np.abs(fast.actors.params - start).max()
+    assert moved > 1e-3                                   # the updates did something
+    if changes.get("policy_estimation", True):
+        assert fast.opts["approx"].t == 20
+    else:
+        assert fast.opts["approx"].t == 0
+
+
+def test_plain_reference_sees_a_broken_fast_learner():
+    """The comparison can fail: a fast learner with tau changed behind the plain one's back."""
+    fast, ref, rng = make(3)
+    ref.cfg = ref.cfg.replace(tau=0.02)
+    b = batch(rng)
+    fast.update(b)
+    plain.update(ref, *b)
+    assert compare(fast, ref) > 1e-6
+
+
+def test_plain_backward_is_the_gradient():
+    """The four equations against a finite difference, one network."""
+    rng = np.random.default_rng(0)
+    net = plain.Net([rng.standard_normal((4, 6)), rng.standard_normal((6, 3))],
+                    [rng.standard_normal(6), rng.standard_normal(3)])
+    x, w = rng.standard_normal((5, 4)), rng.standard_normal((5, 3))
+    loss = lambda: float((plain.forward(net, x)[0] * w).sum())
+    y, cache = plain.forward(net, x)
+    dW, db, dx = plain.backward(net, cache, w)
+    for p, g in zip(net.params(), [g for pair in zip(dW, db) for g in pair]):
+        num = np.zeros_like(p)
+        for idx in np.ndindex(p.shape):
+            old = p[idx]
+            p[idx] = old + 1e-6
+            up = loss()
+            p[idx] = old - 1e-6
+            num[idx] = (up - loss()) / 2e-6
+            p[idx] = old
+        np.testing.assert_allclose(g, num, atol=1e-6)
