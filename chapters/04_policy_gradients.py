@@ -66,11 +66,59 @@ assert err[-1] < err[0]
 # The actor never sees the reward: it only follows the critic's slope $\partial Q/\partial a$.
 # Where the critic is wrong, the actor is wrong in the same way — which is why the critic's
 # learning rate, the exploration noise and the target networks matter so much in practice.
+
+# %% [markdown]
+# ## Many agents: the policy gradient with centralised action-values (9)
+# With N agents, agent $i$'s reward depends on everyone's actions. The paper (Sec. III) writes
+# agent $i$'s policy gradient as (7) with one change, the action-value takes **all** actions:
+#
+# $$\nabla_{\theta_i} J(\theta_i) = \mathbb{E}_{s\sim\mu,\ a_i\sim\pi_i}\big[\nabla_{\theta_i} \log \pi_i(a_i\mid s_i)\,
+# Q_i^\pi(s, a_1, \dots, a_N)\big] \tag{9}$$
+#
+# and its deterministic form is (10) of chapter 05, $\nabla_{\theta_i}\mu_i\,\nabla_{a_i}Q_i(s, a_1..a_N)$.
+# Why every action? A critic $Q_i(s, a_i)$ of agent $i$'s own action alone averages over what the
+# others happened to do while its data were collected; when they change their policies, its
+# slope in $a_i$ goes stale. With the others' actions as inputs the slope is right for whatever
+# they do. This is the **centralised critic**; the actor $\mu_i(o_i)$ stays local.
+#
+# By hand: two agents, one shared reward $r = -(a_1 + a_2 - 1)^2$. At $a_1 = 0.2$ with agent 2
+# playing $a_2 = 0.5$, the true slope is $\partial r / \partial a_1 = -2(0.2 + 0.5 - 1) = +0.6$:
+# push $a_1$ up. Now agent 2 learns and plays $a_2 = 0.9$; the slope is $-2(0.1) = -0.2$: push
+# $a_1$ *down*. A critic fitted to the old data without $a_2$ still says $+0.6$:
+
+# %%
+rng9 = np.random.default_rng(9)
+a1 = rng9.uniform(-1, 1, 2000)
+a2_old = 0.5 + 0.1 * rng9.standard_normal(2000)                 # agent 2's old policy, with noise
+r = -(a1 + a2_old - 1) ** 2
+# decentralised critic Q(a_1): a quadratic in a_1 alone, least squares
+own = np.polyfit(a1, r, 2)
+# centralised critic Q(a_1, a_2): least squares on the features (a1^2, a2^2, a1 a2, a1, a2, 1)
+def feats(x, y):
+    return np.stack([x * x, y * y, x * y, x, y, np.ones_like(x)], -1)
+joint = np.linalg.lstsq(feats(a1, a2_old), r, rcond=None)[0]
+h = 1e-4
+for a2_now in (0.5, 0.9):
+    true = -2 * (0.2 + a2_now - 1)
+    slope_own = (np.polyval(own, 0.2 + h) - np.polyval(own, 0.2 - h)) / (2 * h)
+    slope_joint = float((feats(np.array(0.2 + h), np.array(a2_now)) - feats(np.array(0.2 - h), np.array(a2_now))) @ joint) / (2 * h)
+    print(f"agent 2 plays {a2_now}: true dQ/da1 {true:+.2f}, critic of a1 alone {slope_own:+.2f}, "
+          f"centralised critic {slope_joint:+.2f}")
+assert abs(slope_joint - (-0.2)) < 0.05 and slope_own > 0.4     # the critic of a_1 alone has the stale sign
+
+# %% [markdown]
+# (The centralised fit is exact here because its quadratic features contain the true reward;
+# a network needs the others' actions to vary in its replay data, which their exploration noise
+# provides.) Policy *estimation* (chapter 05) then supplies the others' actions at the next
+# state, $a'_j$, without knowing their policies.
 #
 # > **What the paper does not say.** The exploration noise $\mathcal N_t$ of Algorithm 1. This
 # > project adds Gaussian noise to the tanh action, its standard deviation decaying linearly
 # > from 0.5 to 0.05 over 300,000 transitions (`TrainConfig.noise_start`, `noise_end`,
-# > `noise_decay`), and clips the sum to $[-1, 1]$.
+# > `noise_decay`), and clips the sum to $[-1, 1]$:
+# > $a_i = \operatorname{clip}\big(\tanh u_i + \sigma_n \epsilon,\ -1, 1\big)$, $\epsilon \sim \mathcal N(0, I)$,
+# > $\sigma_n = 0.5 + \min(1, n / 300000)\,(0.05 - 0.5)$ after $n$ transitions (`TrainConfig.noise`;
+# > `chapters/paper.md`, open decision 8).
 #
 # ## Exercises
 # 1. Remove the exploration noise. Why does the critic's slope at $a = \mu(s)$ become unreliable?

@@ -13,8 +13,19 @@
 # The paper compares its learned controller with nothing. This chapter puts it next to two
 # classical controllers on the *same* world, observation and metrics (`formation_np.baselines`):
 #
-# * **PD + artificial potentials** — $a_i = k_p e_i - k_d q_i + \sum_j k_r (1/d_{ij} - 1/d_0)/d_{ij}^2\,\hat n_{ij}$,
-#   the rule-based approach the paper cites;
+# * **PD + artificial potentials** — the rule-based approach the paper cites,
+#
+#   $$a_i = k_p e_i - k_d q_i + \sum_{j:\ d_{ij} < d_0} k_r \Big(\frac1{d_{ij}} - \frac1{d_0}\Big)\frac{1}{d_{ij}^2}\,\hat n_{ij},
+#   \qquad \hat n_{ij} = \frac{p_i - p_j}{d_{ij}},\quad d_{ij} = \lVert p_i - p_j\rVert,$$
+#
+#   with $e_i = p^d_i - p_i$ the error to the target of (15) and $\hat n_{ij}$ the unit vector
+#   from robot $j$ to robot $i$ (so the push is *away* from $j$). Only robots closer than the
+#   influence distance $d_0$ push; the term is zero at $d_{ij} = d_0$ and grows without bound as
+#   $d_{ij} \to 0$. Defaults (`baselines.pd_potential`): $k_p = 1$, $k_d = 1.6$, $k_r = 0.6$,
+#   $d_0 = 1$ m; the sum is divided by $a_{max}$ and clipped to $[-1, 1]$ like any action. By
+#   hand, a robot at rest on its target with one neighbour 0.5 m to its left: the push is
+#   $0.6\,(2 - 1)/0.25 = 2.4$ m/s² to the right, i.e. the action $(0.8, 0)$ at $a_{max} = 3$;
+#   at 1.2 m nothing pushes.
 # * **ORCA** (reciprocal velocity obstacles) — each robot takes the velocity closest to its
 #   preferred one among those that avoid every neighbour for a time horizon, each taking half the
 #   avoidance.
@@ -33,6 +44,15 @@ from formation_np.scenario import paper_scenario
 from formation_np.study import with_noise
 
 book.show(orca)
+from formation_np.config import EnvConfig
+from formation_np.env import observation_slices
+point_cfg = EnvConfig(robot="point", random_headings=False)
+sl = observation_slices(4, "neighbours", "point")
+for gap in (0.5, 1.2):
+    obs = np.zeros((1, 4, 4 + 4 * 3))
+    obs[0, 0, sl["rel_pos"]] = [-gap, 0.0, 5.0, 5.0, 5.0, -5.0]     # robot 2 to the left, the others far
+    print(f"neighbour {gap} m to the left: action {pd_potential(point_cfg)(obs)[0, 0]}")
+    assert np.allclose(pd_potential(point_cfg)(obs)[0, 0], [0.8 if gap < 1 else 0.0, 0.0])
 learned, cfg, _ = load_policy(shipped_checkpoint("unicycle"))
 sc = paper_scenario()
 k = book.budget(100, 10)
