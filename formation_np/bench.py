@@ -16,8 +16,8 @@ Measures, as median / p10 / p90 over many repetitions after a warm-up:
     is the ratio of their medians, robust to the machine's drift.
 
 ``--phases`` times only the update at the reference size, stage by stage (sampling, approximators,
-their clipping + Adam, critic targets, critics, ..., soft updates), through ``MADDPG.update``'s
-``mark`` hook.
+their clipping + Adam, critic targets, critics, ..., soft updates), by timing the learner's stage
+methods (:data:`STAGES`) from outside.
 
 One difference from ``shared/bench``: this project samples one minibatch for all agents (the
 same S transitions train every agent), the reference draws one per agent; the FLOPs are the same.
@@ -74,23 +74,44 @@ def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 100,
     return _stats(times)
 
 
+#: the stages of MADDPG.update, as (method, name): bench wraps these methods of one learner to
+#: time them (the algorithm's code carries no profiling hooks); _step is named by its network
+STAGES = (("_approx_loss", "approximators"), ("_critic_target", "critic_targets"),
+          ("_critic_loss", "critics"), ("_actor_loss", "actors"), ("_soft_updates", "soft_updates"))
+STEP_NAMES = {"approx": "adam_approximators", "critics": "adam_critics", "actors": "adam_actors"}
+
+
 def time_phases(obs_dim: int, batch: int, hidden, steps: int, dtype="float32", seed: int = 0) -> dict:
-    """us per stage of an update (sampling, approximators, critic targets, ... soft updates),
-    median over ``steps`` updates, through ``MADDPG.update``'s ``mark`` hook."""
+    """us per stage of an update (sampling, approximators, their clipping + Adam, critic targets,
+    ... soft updates), median over ``steps`` updates. Each stage method of the learner is
+    wrapped, on this one instance, by a timer; the glue between them (the batch's checks, the
+    ones column, the approximators' error report) is not counted."""
     agent, buf, rng = _update_setup(obs_dim, batch, hidden, dtype, seed)
     times: dict = {}
-    for k in range(steps + 20):
-        last = [time.perf_counter()]
+    record = [False]
 
-        def mark(stage):
-            now = time.perf_counter()
-            if k >= 20:
-                times.setdefault(stage, []).append(now - last[0])
-            last[0] = now
+    def timed(fn, name_of):
+        def wrapper(*args):
+            t0 = time.perf_counter()
+            result = fn(*args)
+            if record[0]:
+                times.setdefault(name_of(args), []).append(time.perf_counter() - t0)
+            return result
+        return wrapper
+
+    for method, name in STAGES:
+        setattr(agent, method, timed(getattr(agent, method), lambda args, name=name: name))
+    agent._step = timed(agent._step, lambda args: STEP_NAMES[args[0]])
+    for k in range(steps + 20):
+        record[0] = k >= 20
+        t0 = time.perf_counter()
         b = buf.sample(batch, rng)
-        mark("sampling")
-        agent.update(b, mark)
-    return {stage: float(np.median(t)) * 1e6 for stage, t in times.items()}
+        if record[0]:
+            times.setdefault("sampling", []).append(time.perf_counter() - t0)
+        agent.update(b)
+    order = ["sampling", "approximators", "adam_approximators", "critic_targets", "critics",
+             "adam_critics", "actors", "adam_actors", "soft_updates"]
+    return {stage: float(np.median(times[stage])) * 1e6 for stage in order if stage in times}
 
 
 def floor_plan(dtype="float32", seed: int = 0, n_agents: int = 4, obs: int = 12, act: int = 2,

@@ -111,48 +111,76 @@ class MADDPG:
         return self._actions(net, obs).astype(np.float64)
 
     # ---- one update -----------------------------------------------------------------------
-    def update(self, batch: Batch, mark=None) -> dict:
+    def update(self, batch: Batch) -> dict:
         """One update of every agent on ``batch`` (steps 1-5 of the module docstring).
 
         Returns a dict of floats: "approx" (Eq. 12 loss), "critic" (Eq. 11), "actor" (-Q plus
         the action penalty), "q" (mean Q of the replayed actions) and "approx_error" (mean
         |mu^_i^j(o_j) - mu_j(o_j)| over the batch: how well agent i knows agent j).
         The networks' ``grads`` arrays serve as scratch once their step is taken: after an
-        update they hold no gradient. ``mark``, if given, is called with the name of each stage
-        as it ends ("approximators", "adam_approximators" (clipping and Adam), "critic_targets",
-        ...): a profiler's hook for ``python -m formation_np.bench --phases``.
+        update they hold no gradient. ``formation_np.plain.update`` is the same update written
+        plainly, one agent at a time; ``tests/test_plain.py`` checks that both agree.
         """
-        mark = mark or (lambda stage: None)
         obs, act, rew, next_obs, done = self._as_batch(batch)
         # every network that reads an observation wants it with a ones column (the bias trick of
-        # formation_np.nn): add it once here instead of in each of their forward passes
-        obs, next_obs = self._with_ones(obs), self._with_ones(next_obs)
+        # formation_np.nn): add it once here; the _-methods below take it so
+        xo, xn = self._with_ones(obs), self._with_ones(next_obs)
         out = {}
         if self.config.policy_estimation:
-            out["approx"] = self.approx_loss(obs, act)                    # 1. Eq. (12)
-            mark("approximators")
+            out["approx"] = self._approx_loss(xo, act)                    # 1. Eq. (12)
             self._step("approx", out["approx"])
-            mark("adam_approximators")
-        y = self.critic_target(next_obs, rew, done)                       # 2. Eq. (13)
-        mark("critic_targets")
-        out["critic"], out["q"] = self.critic_loss(obs, act, y)           # 3. Eq. (11)
-        mark("critics")
+        y = self._critic_target(xn, rew, done)                            # 2. Eq. (13)
+        out["critic"], out["q"] = self._critic_loss(xo, act, y)           # 3. Eq. (11)
         self._step("critics", out["critic"])
-        mark("adam_critics")
-        out["actor"], a_new = self.actor_loss(obs, act)                   # 4. Eq. (10)
-        mark("actors")
+        out["actor"], a_new = self._actor_loss(xo, act)                   # 4. Eq. (10)
         self._step("actors", out["actor"])
-        mark("adam_actors")
         if self.config.policy_estimation:
             true = np.take(a_new, self.modelled, axis=0).transpose(0, 2, 1)    # (N(N-1), A, S)
             err = np.abs(self._approx_mean - true)
             out["approx_error"] = float(err.sum()) / err.size
-        for name in NETWORKS:                                             # 5. targets
-            net = getattr(self, name)                                     # spent gradients = scratch
-            soft_update(self.targets[name].params, net.params, self.config.tau, buf=net.grads)
-        mark("soft_updates")
+        self._soft_updates()                                              # 5. targets
         self.updates += 1
         return out
+
+    # The public loss methods take observations (S, N, O) and check them; update() calls their
+    # private twins with the observations already carrying their ones column (S, N, O + 1).
+    def approx_loss(self, obs: np.ndarray, act: np.ndarray) -> float:
+        """Eq. (12) summed over the N(N-1) approximators; leaves its gradient in ``approx.grads``.
+
+        Per approximator: L = -mean_S [log N(a_j; tanh(m), exp(ls)^2) + lambda H]."""
+        return self._approx_loss(self._with_ones(self._check_obs(obs)), act)
+
+    def critic_target(self, next_obs: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Eq. (13): y_i = c r_i + gamma (1 - d_i) Q'_i(s', a'), (N, S, 1), c = reward_scale.
+
+        a'_i is agent i's own target actor; a'_j (j != i) the mean of its target approximator of
+        j (or j's true target actor when ``policy_estimation`` is False; unused with
+        ``critic_input="own"``). A colliding robot (d_i = 1) gets the absorbing value
+        c r_i / (1 - gamma) if ``absorbing_collision``."""
+        return self._critic_target(self._with_ones(self._check_obs(next_obs, "next_obs")), rew, done)
+
+    def critic_loss(self, obs: np.ndarray, act: np.ndarray, y: np.ndarray):
+        """Eq. (11), summed over the N critics; leaves its gradient in ``critics.grads``.
+        Returns (loss, mean Q)."""
+        return self._critic_loss(self._with_ones(self._check_obs(obs)), act, y)
+
+    def actor_loss(self, obs: np.ndarray, act: np.ndarray):
+        """Eq. (10) as a loss: sum_i -mean_S Q_i(s, a_1, .., tanh(u_i), .., a_N) + reg mean u_i^2,
+        u_i = mu_i(o_i) pre-tanh, the others' actions from the replay sample. dQ_i/da_i is
+        back-propagated through critic i (whose weights stay) into actor i; the gradient is left
+        in ``actors.grads``. Returns (loss, the new actions (N, S, A))."""
+        return self._actor_loss(self._with_ones(self._check_obs(obs)), act)
+
+    def _check_obs(self, obs: np.ndarray, name: str = "obs") -> np.ndarray:
+        if not isinstance(obs, np.ndarray) or obs.ndim != 3 or obs.shape[1:] != (self.N, self.O):
+            raise ValueError(f"{name} must be an array (S, {self.N}, {self.O}), "
+                             f"got {getattr(obs, 'shape', type(obs).__name__)}")
+        return obs
+
+    def _soft_updates(self) -> None:
+        for name in NETWORKS:
+            net = getattr(self, name)                                     # spent gradients = scratch
+            soft_update(self.targets[name].params, net.params, self.config.tau, buf=net.grads)
 
     def _as_batch(self, batch: Batch):
         N, O, A = self.N, self.O, self.A
@@ -165,10 +193,7 @@ class MADDPG:
         return obs, act, rew, next_obs, done
 
     def _with_ones(self, obs: np.ndarray) -> np.ndarray:
-        """obs (S, N, O) -> (S, N, O + 1) with a trailing ones column; passed through if it has
-        one already. The loss methods below accept either."""
-        if obs.shape[-1] == self.O + 1:
-            return obs
+        """obs (S, N, O) -> (S, N, O + 1) with a trailing ones column (a new array)."""
         x = ones_column_buffer(obs.shape[:-1], self.O, self.actors.dtype)
         x[..., :-1] = obs
         return x
@@ -176,10 +201,11 @@ class MADDPG:
     def _critic_input(self, obs: np.ndarray, acts: np.ndarray) -> np.ndarray:
         """[o_1 .. o_N, a_1 .. a_N, 1] for each critic: obs (S, N, O) shared by all; acts either
         (S, N, A), the same actions for every critic, or (N, S, N, A), critic i's own view of
-        them -> (N, S, D + 1), with the ones column of ``MLP.forward(x, has_ones=True)``."""
+        them -> (N, S, D + 1), with the ones column of ``MLP._forward_ones``. Only the first O
+        columns of ``obs`` are read, so it may carry its ones column."""
         N, S = self.N, obs.shape[0]
         NO = N * self.O
-        x = self.critics.input_buffer(S)
+        x = self.critics._input_buffer(S)
         if not self.joint:
             # independent critics: [o_i, a_i, 1]; acts here is (N, S, A), agent i's own action
             x[..., :self.O] = obs[..., :self.O].transpose(1, 0, 2)
@@ -191,14 +217,11 @@ class MADDPG:
         x[..., NO:-1].reshape(N, S, N, self.A)[...] = acts
         return x
 
-    def approx_loss(self, obs: np.ndarray, act: np.ndarray) -> float:
-        """Eq. (12) summed over the N(N-1) approximators; leaves its gradient in ``approx.grads``.
-
-        Per approximator: L = -mean_S [log N(a_j; tanh(m), exp(ls)^2) + lambda H]."""
+    def _approx_loss(self, xo: np.ndarray, act: np.ndarray) -> float:
         A, lam = self.A, self.config.entropy_weight
         # np.take rather than obs[:, modelled]: the same gather, 2x faster in NumPy 2.x
-        xo = np.take(self._with_ones(obs), self.modelled, axis=1).transpose(1, 0, 2)
-        o, cache = self.approx.forward(xo, has_ones=True)                 # (N(N-1), S, 2A)
+        xj = np.take(xo, self.modelled, axis=1).transpose(1, 0, 2)        # o_j for approx k
+        o, cache = self.approx._forward_ones(xj)                          # (N(N-1), S, 2A)
         S = o.shape[1]
         # the Gaussian's arithmetic runs on (N(N-1), A, S) blocks: on (.., S, A) slices NumPy
         # pays its per-row overhead every A = 2 numbers (measured 2.3x slower)
@@ -216,27 +239,21 @@ class MADDPG:
         self.approx.backward(cache, dout.transpose(0, 2, 1), input_grad=False, release=True)
         return float(loss)
 
-    def critic_target(self, next_obs: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """Eq. (13): y_i = c r_i + gamma (1 - d_i) Q'_i(s', a'), (N, S, 1), c = reward_scale.
-
-        a'_i is agent i's own target actor; a'_j (j != i) the mean of its target approximator of
-        j (or j's true target actor when ``policy_estimation`` is False). A colliding robot
-        (d_i = 1) gets the absorbing value c r_i / (1 - gamma) if ``absorbing_collision``."""
-        cfg, N, A = self.config, self.N, self.A
+    def _critic_target(self, xn: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
+        cfg, A = self.config, self.A
         t = self.targets
-        next_obs = self._with_ones(next_obs)
-        a_next = np.tanh(t["actors"](next_obs.transpose(1, 0, 2), has_ones=True))   # (N, S, A)
+        a_next = np.tanh(t["actors"]._forward_ones(xn.transpose(1, 0, 2))[0])    # (N, S, A)
         if not self.joint:
             # independent critics need no other agent's action: a'_i = mu'_i(o'_i) alone
-            q2 = t["critics"](self._critic_input(next_obs, a_next), has_ones=True)
+            q2 = t["critics"]._forward_ones(self._critic_input(xn, a_next))[0]
             return self._target_from(q2, rew, done)
         if cfg.policy_estimation:
             # tanh of the whole contiguous output, then the mean columns: faster than on the slice
-            x_next = np.take(next_obs, self.modelled, axis=1).transpose(1, 0, 2)
-            m_next = np.tanh(t["approx"](x_next, has_ones=True))[..., :A]
+            x_next = np.take(xn, self.modelled, axis=1).transpose(1, 0, 2)
+            m_next = np.tanh(t["approx"]._forward_ones(x_next)[0])[..., :A]
             a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
         a2 = np.take(a_next, self.slot, axis=0).transpose(0, 2, 1, 3)      # (N, S, N, A)
-        q2 = t["critics"](self._critic_input(next_obs, a2), has_ones=True)  # (N, S, 1)
+        q2 = t["critics"]._forward_ones(self._critic_input(xn, a2))[0]     # (N, S, 1)
         return self._target_from(q2, rew, done)
 
     def _target_from(self, q2: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
@@ -255,32 +272,25 @@ class MADDPG:
             y += d * (cfg.gamma / (1.0 - cfg.gamma)) * r
         return y
 
-    def critic_loss(self, obs: np.ndarray, act: np.ndarray, y: np.ndarray):
-        """Eq. (11), summed over the N critics; leaves its gradient in ``critics.grads``.
-        Returns (loss, mean Q)."""
+    def _critic_loss(self, xo: np.ndarray, act: np.ndarray, y: np.ndarray):
         acts = act if self.joint else act.transpose(1, 0, 2)
-        q, cache = self.critics.forward(self._critic_input(obs, acts), has_ones=True)
+        q, cache = self.critics._forward_ones(self._critic_input(xo, acts))
         loss, dq = mse(q, y)
         self.critics.backward(cache, dq, input_grad=False, release=True)
         return loss, float(q.sum()) / q.size
 
-    def actor_loss(self, obs: np.ndarray, act: np.ndarray):
-        """Eq. (10) as a loss: sum_i -mean_S Q_i(s, a_1, .., tanh(u_i), .., a_N) + reg mean u_i^2,
-        u_i = mu_i(o_i) pre-tanh, the others' actions from the replay sample. dQ_i/da_i is
-        back-propagated through critic i (whose weights stay) into actor i; the gradient is left
-        in ``actors.grads``. Returns (loss, the new actions (N, S, A))."""
+    def _actor_loss(self, xo: np.ndarray, act: np.ndarray):
         cfg, N, O, A = self.config, self.N, self.O, self.A
-        S = obs.shape[0]
-        obs = self._with_ones(obs)
-        u, cache_a = self.actors.forward(obs.transpose(1, 0, 2), has_ones=True)    # (N, S, A)
+        S = xo.shape[0]
+        u, cache_a = self.actors._forward_ones(xo.transpose(1, 0, 2))      # (N, S, A)
         a_new = np.tanh(u)
         if self.joint:
-            x = self._critic_input(obs, act)
+            x = self._critic_input(xo, act)
             own = self._agents
             x[..., N * O:-1].reshape(N, S, N, A)[own, :, own] = a_new      # critic i's a_i slot
         else:
-            x = self._critic_input(obs, a_new)
-        qa, cache_q = self.critics.forward(x, has_ones=True)
+            x = self._critic_input(xo, a_new)
+        qa, cache_q = self.critics._forward_ones(x)
         reg = cfg.action_reg / (S * A)
         loss = float(-qa.sum() / S + reg * np.vdot(u, u))
         # dLoss/da_i: only the A input columns of a_i in critic i

@@ -192,15 +192,12 @@ class MLP:
             raise ValueError(f"{name} must have shape {expect}, got {x.shape}")
         return x
 
-    def forward(self, x: np.ndarray, *, has_ones: bool = False):
+    def forward(self, x: np.ndarray):
         """Evaluate every network of the stack.
 
         Parameters
         ----------
         x : (K, B, in) array, or (B, in) when K == 1
-        has_ones : x is (K, B, in + 1) and already carries the trailing column of ones (a caller
-            that assembles its input anyway saves the copy into ``cache[0]``; see
-            :meth:`input_buffer`)
 
         Returns
         -------
@@ -210,15 +207,32 @@ class MLP:
             ``cache[l][..., :-1]`` is the activation h_l itself
         """
         squeeze = x.ndim == 2
-        if has_ones:
-            h = self._check_input(x, width=self.sizes[0] + 1)
-            if h.dtype != self.dtype:
-                raise TypeError(f"x with has_ones must have the networks' dtype {self.dtype}, "
-                                f"got {h.dtype}")
-        else:
-            x = self._check_input(x)
-            h = self.input_buffer(x.shape[1])
-            h[..., :-1] = x
+        x = self._check_input(x)
+        h = self._input_buffer(x.shape[1])
+        h[..., :-1] = x
+        y, cache = self._forward_ones(h)
+        return (y[0] if squeeze else y), cache
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Forward pass, returning only the output."""
+        return self.forward(x)[0]
+
+    # The fast path's internals (formation_np.maddpg): an input that carries its ones column
+    # already, assembled by the caller in a buffer of :meth:`_input_buffer`, so that the copy
+    # into cache[0] is saved. Always 3-D, (K, B, in + 1).
+    def _input_buffer(self, B: int) -> np.ndarray:
+        """An input (K, B, in + 1) for :meth:`_forward_ones`: the ones column set, the first
+        ``in`` columns for the caller to fill."""
+        return ones_column_buffer((self.K, B), self.sizes[0], self.dtype)
+
+    def _forward_ones(self, h: np.ndarray):
+        """:meth:`forward` of an input (K, B, in + 1) whose last column is ones; (y, cache)."""
+        if not isinstance(h, np.ndarray) or h.dtype != self.dtype:
+            raise TypeError(f"an input with its ones column must be an array of the networks' "
+                            f"dtype {self.dtype}, got {getattr(h, 'dtype', type(h).__name__)}")
+        if h.ndim != 3 or h.shape[0] != self.K or h.shape[2] != self.sizes[0] + 1:
+            raise ValueError(f"an input with its ones column must have shape "
+                             f"(K={self.K}, B, {self.sizes[0] + 1}), got {h.shape}")
         K, B = h.shape[:2]
         cache = [h]
         last = len(self.layers) - 1
@@ -235,16 +249,7 @@ class MLP:
                 part = z if act == "tanh" else h
                 activate(act, part, out=part)
             cache.append(h)
-        return (h[0] if squeeze else h), cache
-
-    def __call__(self, x: np.ndarray, *, has_ones: bool = False) -> np.ndarray:
-        """Forward pass, returning only the output."""
-        return self.forward(x, has_ones=has_ones)[0]
-
-    def input_buffer(self, B: int) -> np.ndarray:
-        """An input (K, B, in + 1) for ``forward(x, has_ones=True)``: the ones column set, the
-        first ``in`` columns for the caller to fill."""
-        return ones_column_buffer((self.K, B), self.sizes[0], self.dtype)
+        return h, cache
 
     def backward(self, cache, dy: np.ndarray, *, param_grads: bool = True,
                  input_grad: bool = True, accumulate: bool = False, release: bool = False):

@@ -58,7 +58,7 @@ def test_critic_loss_gradient(seed, S):
     ag.critic_loss(b.obs, b.act, y)
     g = ag.critics.grads.copy()
     x = ag._critic_input(b.obs, np.broadcast_to(b.act, (N, *b.act.shape)))
-    assume(min_abs_preactivation(ag.critics, ag.critics.forward(x, has_ones=True)[1]) > 1e-4)
+    assume(min_abs_preactivation(ag.critics, ag.critics._forward_ones(x)[1]) > 1e-4)
     assert rel_error(g, numerical_grad(lambda: ag.critic_loss(b.obs, b.act, y)[0], ag.critics.params)) < 1e-6
 
 
@@ -72,7 +72,7 @@ def test_actor_loss_gradient_through_critic(seed, S):
     _, a_new = ag.actor_loss(b.obs, b.act)
     acts = np.array(np.broadcast_to(b.act, (N, S, N, A)))
     acts[np.arange(N), :, np.arange(N)] = a_new
-    assume(min_abs_preactivation(ag.critics, ag.critics.forward(ag._critic_input(b.obs, acts), has_ones=True)[1]) > 1e-4)
+    assume(min_abs_preactivation(ag.critics, ag.critics._forward_ones(ag._critic_input(b.obs, acts))[1]) > 1e-4)
     g = ag.actors.grads.copy()
     assert rel_error(g, numerical_grad(lambda: ag.actor_loss(b.obs, b.act)[0], ag.actors.params)) < 1e-6
 
@@ -95,7 +95,7 @@ def test_actor_step_raises_q_of_its_action():
     def q_of_actor():
         acts = np.array(np.broadcast_to(b.act, (N, 64, N, A)))
         acts[np.arange(N), :, np.arange(N)] = np.tanh(ag.actors(b.obs.transpose(1, 0, 2)))
-        return ag.critics(ag._critic_input(b.obs, acts), has_ones=True).mean(axis=(1, 2))   # Q_i per agent
+        return ag.critics._forward_ones(ag._critic_input(b.obs, acts))[0].mean(axis=(1, 2))   # Q_i per agent
 
     before = q_of_actor()
     loss, _ = ag.actor_loss(b.obs, b.act)
@@ -214,24 +214,33 @@ def test_bad_arguments():
         preset("paper").replace(gamma=1.0)
 
 
-def test_losses_take_observations_with_or_without_their_ones_column():
-    """update() hands the loss methods observations that carry the ones column already
-    (MADDPG._with_ones); plain (S, N, O) observations must give the same losses and gradients."""
+def test_public_losses_equal_the_private_ones_update_calls():
+    """update() adds the ones column to the observations once (MADDPG._with_ones) and calls the
+    private loss methods; the public ones take (S, N, O) observations and must give the same
+    losses and gradients. An observation of the wrong width is refused, not guessed at."""
     rng = np.random.default_rng(7)
     ag, b = agent(7), batch(rng, 9)
     spread(ag, rng)
-    ones = ag._with_ones(b.obs), ag._with_ones(b.next_obs)
-    assert ones[0].shape == (9, N, O + 1) and (ones[0][..., -1] == 1).all()
-    np.testing.assert_array_equal(ones[0][..., :-1], b.obs)
-    assert ag._with_ones(ones[0]) is ones[0]
+    xo, xn = ag._with_ones(b.obs), ag._with_ones(b.next_obs)
+    assert xo.shape == (9, N, O + 1) and (xo[..., -1] == 1).all()
+    np.testing.assert_array_equal(xo[..., :-1], b.obs)
     runs = []
-    for obs, next_obs in ((b.obs, b.next_obs), ones):
-        y = ag.critic_target(next_obs, b.rew, b.done)
-        losses = (ag.approx_loss(obs, b.act), ag.critic_loss(obs, b.act, y)[0],
-                  ag.actor_loss(obs, b.act)[0])
+    for public in (True, False):
+        if public:
+            y = ag.critic_target(b.next_obs, b.rew, b.done)
+            losses = (ag.approx_loss(b.obs, b.act), ag.critic_loss(b.obs, b.act, y)[0],
+                      ag.actor_loss(b.obs, b.act)[0])
+        else:
+            y = ag._critic_target(xn, b.rew, b.done)
+            losses = (ag._approx_loss(xo, b.act), ag._critic_loss(xo, b.act, y)[0],
+                      ag._actor_loss(xo, b.act)[0])
         runs.append((y, losses, ag.approx.grads.copy(), ag.critics.grads.copy(), ag.actors.grads.copy()))
     for first, second in zip(*runs):
-        np.testing.assert_allclose(first, second, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(first, second)
+    with pytest.raises(ValueError, match="obs must be an array"):
+        ag.approx_loss(xo, b.act)
+    with pytest.raises(ValueError, match="next_obs"):
+        ag.critic_target(xn, b.rew, b.done)
 
 
 def test_critic_target_leaves_the_callers_rewards_alone():
@@ -255,7 +264,7 @@ def test_own_critics_ignore_the_other_agents():
     ag, b = agent(4, critic_input="own"), batch(rng)
     spread(ag, rng)
     assert ag.critics.sizes[0] == O + A
-    q = lambda obs, act: ag.critics(ag._critic_input(obs, act.transpose(1, 0, 2)), has_ones=True)
+    q = lambda obs, act: ag.critics._forward_ones(ag._critic_input(obs, act.transpose(1, 0, 2)))[0]
     for i in range(N):
         obs, act, nxt = b.obs.copy(), b.act.copy(), b.next_obs.copy()
         others = [j for j in range(N) if j != i]
