@@ -67,15 +67,21 @@ class EnvConfig:
     policy come to rest instead of dithering at full acceleration."""
     reward: str = "paper"
     """"paper": Eq. (16), r_i = -||e_i||_1 with e_i = p^d_i - p_i after the step. "progress":
-    r_i = k_p (||e_i,t||_1 - ||e_i,t+1||_1) - k_e ||e_i,t+1||_1 - k_a ||a_i,t||^2 (the distance
-    closed this step, a small error term that keeps the last centimetres worth reaching at a
-    long horizon, an effort term); collisions get ``collision_reward`` as in (16)."""
+    r_i = k_p (||e_i,t||_1 - ||e_i,t+1||_1) - k_e ||e_i,t+1||_1 - k_a ||a_i,t||^2 - k_q ||dq_i||^2
+    (the distance closed this step, a small error term that keeps the last centimetres worth
+    reaching at a long horizon, an effort term, an acceleration term); collisions get
+    ``collision_reward`` as in (16)."""
     progress_weight: float = 5.0
     """k_p of the "progress" reward (1/m)."""
     error_weight: float = 0.1
     """k_e of the "progress" reward (1/m)."""
     effort_weight: float = 0.05
     """k_a of the "progress" reward, on the squared policy output (unitless)."""
+    accel_weight: float = 0.0
+    """k_q of the "progress" reward: - k_q ||(q_t+1 - q_t) / (a_max dt)||^2, the squared applied
+    acceleration in units of a_max. It is Markov (q_t is observed, q_t+1 follows from q_t and
+    a_t), unlike a penalty on a_t - a_t-1; with the velocity action it prices every change of
+    set-point, so a policy that dithers from step to step pays for it."""
     observation: str = "neighbours"
     """What robot i observes (§6.5), always in the frame of its reference estimate, so a policy
     works for a shifted or rotated formation. "paper": own state and the error to the own desired
@@ -116,7 +122,7 @@ class EnvConfig:
         _choice("initial_estimate", self.initial_estimate, ("reference", "own"))
         _choice("action", self.action, ACTIONS)
         _choice("reward", self.reward, REWARDS)
-        for name in ("progress_weight", "error_weight", "effort_weight"):
+        for name in ("progress_weight", "error_weight", "effort_weight", "accel_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("dt", "a_max", "w_max", "off_axle", "collision_radius", "consensus_eps",

@@ -285,7 +285,7 @@ class FormationEnv:
             accel = np.clip((q_set - self.q) / cfg.dt, -cfg.a_max, cfg.a_max)
         else:
             accel = rotate(cfg.a_max * action, None, self._frame)
-        p_old = self.p
+        p_old, q_old = self.p, self.q
         if cfg.robot == "point":
             self.p, self.q = double_integrator_step(self.p, self.q, accel, cfg.dt, sc.v_max)
             self.vel = self.q
@@ -312,6 +312,9 @@ class FormationEnv:
         else:
             reward = (cfg.progress_weight * (self.prev_l1 - l1) - cfg.error_weight * l1
                       - cfg.effort_weight * (action * action).sum(-1))
+            if cfg.accel_weight:
+                dq = (self.q - q_old) / (cfg.a_max * cfg.dt)               # applied acceleration / a_max
+                reward -= cfg.accel_weight * (dq * dq).sum(-1)
         reward = np.where(collided, cfg.collision_reward, reward)
         self.prev_nearest, self.prev_l1 = nearest, l1
         self.t += 1
