@@ -23,7 +23,47 @@ import numpy as np
 
 from formation_np.train import episode_rewards, read_log
 
-VARIANTS = {"estimated": [], "true": ["--no-estimation"]}
+#: estimated policies (Eq. 13), the others' true target policies (plain MADDPG), and no knowledge
+#: of the others at all (independent DDPG: critic i sees only o_i and a_i)
+VARIANTS = {"estimated": [], "true": ["--no-estimation"],
+            "independent": ["--no-estimation", "--set", "critic_input=own"]}
+
+
+def bootstrap_share(checkpoint, n_envs: int = 64, steps: int = 60, seed: int = 0) -> dict:
+    """How much of the critic target (13) comes from bootstrapping, and how much the estimated
+    policies move it, on transitions of the checkpoint's own policy (exploration noise at its
+    final level, random starts).
+
+    Returns ``bootstrap_share`` = mean |gamma (1 - d) Q'(s', a')| / mean |y| over agents and
+    transitions, and ``estimation_shift`` = mean |y(estimated) - y(true policies)| / mean |y|
+    (0 when the checkpoint does not estimate). At gamma = 0.001 the first is about 0.001: no
+    ablation there can show what estimation buys."""
+    from formation_np import checkpoint as ck
+    from formation_np.env import FormationEnv
+    from formation_np.maddpg import MADDPG
+    arrays, cfg, meta = ck.load(checkpoint)
+    rng = np.random.default_rng(seed)
+    env = FormationEnv(None, cfg.env.replace(random_start_prob=1.0), n_envs)
+    agent = MADDPG(env.N, env.obs_dim, env.act_dim, cfg, rng)
+    agent.load_arrays(arrays)
+    obs = env.reset(rng)
+    rows = []
+    for _ in range(steps):
+        a = agent.act(obs, cfg.noise_end, rng)
+        nxt, r, term, ended, _ = env.step(a)
+        rows.append((nxt, r, term.astype(float)))
+        obs = env.reset(rng, mask=ended) if ended.any() else nxt
+    nxt, r, d = (np.concatenate(x) for x in zip(*rows))
+    y = agent.critic_target(nxt, r, d)
+    boot = agent.critic_target(nxt, np.zeros_like(r), d)           # the same target without c r
+    scale = float(np.abs(y).mean())
+    out = {"bootstrap_share": float(np.abs(boot).mean()) / scale, "estimation_shift": 0.0,
+           "gamma": cfg.gamma}
+    if cfg.policy_estimation and cfg.critic_input == "joint":
+        true = MADDPG(env.N, env.obs_dim, env.act_dim, cfg.replace(policy_estimation=False), rng)
+        true.load_arrays(arrays)
+        out["estimation_shift"] = float(np.abs(y - true.critic_target(nxt, r, d)).mean()) / scale
+    return out
 
 
 def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants=None) -> None:
@@ -80,6 +120,7 @@ def summarise(out: Path, seeds) -> dict:
                 "final_paper_error_max": float(evals[-1]["paper_final_error_max"]),
                 "strict_fraction_of_evals": float(np.mean([float(e["paper_strict"]) for e in evals])),
                 "approx_error_last": _finite_or_none(evals[-1]["approx_error"]),
+                **bootstrap_share(d / "final.npz"),
             })
         res[name] = runs
     return res
