@@ -194,3 +194,63 @@ def check_memory(need: int, what: str) -> None:
                          f"{bound / GiB:.1f} GiB (formation_np.cli.memory_bound: "
                          f"{MAX_MEMORY_FRACTION:.0%} of the physical memory, at most "
                          f"{MAX_MEMORY_BYTES / GiB:.0f} GiB)")
+
+
+# ---- files that must not be shared or redirected ---------------------------------------------
+def open_nofollow(path, mode: str = "w"):
+    """Open a text file for writing ("w", truncating) or appending ("a") without following a
+    symlink at ``path``: a symlink planted in an output folder must not redirect the write to
+    its target. ValueError if ``path`` is a symlink or not a regular file."""
+    path = Path(path)
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_APPEND if mode == "a" else os.O_TRUNC)
+    flags |= getattr(os, "O_NOFOLLOW", 0)
+    if path.is_symlink():
+        raise ValueError(f"{path} is a symlink; refusing to write through it (remove it)")
+    if path.exists() and not path.is_file():
+        raise ValueError(f"{path} exists and is not a regular file")
+    try:
+        fd = os.open(path, flags, 0o666)
+    except OSError as e:
+        raise ValueError(f"cannot write {path} ({e.strerror or e})") from None
+    return os.fdopen(fd, mode, newline="")
+
+
+class FolderLock:
+    """An exclusive lock on an output folder: the file ``FOLDER/.lock``, locked with
+    ``fcntl.flock``, so that two runs cannot write into one folder at once. The kernel drops
+    the lock when the process ends, even by SIGKILL, so a dead run never leaves the folder
+    locked. Where there is no ``fcntl`` (Windows) the lock is a no-op. Use as a context manager
+    or call :meth:`acquire` / :meth:`release`."""
+
+    def __init__(self, folder, what: str = "a training run"):
+        self.path, self.what, self._fd = Path(folder) / ".lock", what, None
+
+    def acquire(self) -> "FolderLock":
+        try:
+            import fcntl
+        except ImportError:
+            return self
+        if self.path.is_symlink():
+            raise ValueError(f"{self.path} is a symlink; refusing to use it as a lock")
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise ValueError(f"{self.path.parent} is in use by another process ({self.what} holds "
+                             f"{self.path}); wait for it to end or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)            # closing the descriptor drops the flock
+            self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()

@@ -92,6 +92,26 @@ class ReplayBuffer:
         self.ptr = int((self.ptr + B) % self.capacity)
         self.size = min(self.size + B, self.capacity)
 
+    def state(self) -> dict:
+        """What restores the buffer exactly (for a resumable checkpoint): ``rows`` (size, F), the
+        filled part only (rows fill from 0 up until the ring wraps), and ``ptr``."""
+        return {"rows": self.rows[:self.size], "ptr": self.ptr}
+
+    def load_state(self, rows: np.ndarray, ptr: int) -> None:
+        """Restore what :meth:`state` returned: rows (size, F) with size <= capacity, ptr in
+        [0, capacity) (ptr == size unless the ring has wrapped, i.e. size == capacity)."""
+        rows = np.asarray(rows)
+        if rows.ndim != 2 or rows.shape[1] != self.rows.shape[1] or len(rows) > self.capacity:
+            raise ValueError(f"replay rows must have shape (size <= {self.capacity}, "
+                             f"{self.rows.shape[1]}), got {rows.shape}")
+        if int(ptr) != ptr or not 0 <= ptr < self.capacity or (len(rows) < self.capacity and ptr != len(rows) % self.capacity):
+            raise ValueError(f"replay ptr {ptr!r} does not fit {len(rows)} stored rows of "
+                             f"capacity {self.capacity}")
+        if not np.all(np.isfinite(rows)):
+            raise ValueError("replay rows contain NaN or inf")
+        self.rows[:len(rows)] = rows          # rows beyond size are never sampled: left as they are
+        self.size, self.ptr = len(rows), int(ptr)
+
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         """Draw ``batch_size`` transitions uniformly (with replacement) from the stored ones."""
         if self.size == 0:

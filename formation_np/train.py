@@ -14,7 +14,8 @@ Files in DIR: ``episodes.csv`` (one row per finished episode: the learning curve
 ``evals.csv`` (one row per evaluation; both headers are written when the run starts),
 ``best.npz``, ``final.npz`` (written when the budget is spent), ``resume.npz`` (the resumable
 state, rewritten atomically at every evaluation, on SIGTERM and on Ctrl-C, and at the end), and
-``.lock`` (held while a run writes: a second run into the same DIR is refused).
+``.lock`` (held while a run writes: a second run into the same DIR is refused). A new run
+(without ``--resume``) into a folder replaces an earlier run's files.
 
 Faults. A run killed at any moment (even by SIGKILL) loses at most the ``eval_every``
 transitions since its last ``resume.npz``; the next start removes the temporary files a killed
@@ -44,6 +45,7 @@ physical memory, at most 16 GiB), and the periodic evaluation's rollouts are bou
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -157,9 +159,9 @@ class CsvLog:
         if not lines or lines[0] != self.columns:
             raise ValueError(f"{self.path} has the columns {lines[0] if lines else []}, this run writes "
                              f"{self.columns}: not a log of this run (use another --out)")
-        keep = [row for row in lines[1:] if len(row) == len(self.columns)
-                and _is_number(row[1 if self.columns is EPISODE_COLUMNS else self.columns.index("transitions")])
-                and float(row[self.columns.index("transitions")]) <= resume_at]
+        t = self.columns.index("transitions")
+        keep = [row for row in lines[1:] if len(row) == len(self.columns)     # drops a cut-off line
+                and _is_number(row[t]) and float(row[t]) <= resume_at]
         tmp = self.path.parent / f".{self.path.name}.{os.getpid()}.tmp.csv"
         with cli.open_nofollow(tmp, "w") as f:
             csv.writer(f).writerows([self.columns] + keep)
@@ -283,7 +285,7 @@ class LoopState:
     last: dict = field(default_factory=dict)      # the last update's losses
 
 
-def _resume_specs(env: FormationEnv, buf: ReplayBuffer) -> dict:
+def _resume_specs(agent: MADDPG, env: FormationEnv, buf: ReplayBuffer) -> dict:
     """The extra arrays of resume.npz with their shapes and dtype kinds (for checkpoint.load)."""
     env_arrays, _ = env_state(env)
     specs = {k: (v.shape, "f" if v.dtype.kind == "f" else v.dtype.kind) for k, v in env_arrays.items()}
@@ -291,7 +293,19 @@ def _resume_specs(env: FormationEnv, buf: ReplayBuffer) -> dict:
     specs["loop.ep_ret"] = ((env.B,), "f")
     specs["loop.recent"] = ((None, 2), "f")
     specs["replay.rows"] = ((None, buf.rows.shape[1]), "f")
+    for name, opt in agent.opts.items():
+        for k in ("M", "V"):
+            specs[f"exact.{name}.adam.{k}"] = (opt._M.shape, "f")
     return specs
+
+
+def _adam_exact(agent: MADDPG) -> dict:
+    """Adam's moments as it keeps them (M = m / (1 - b1), V = v / (1 - b2), see
+    :meth:`formation_np.optim.Adam.step`): the m, v of ``MADDPG.arrays()`` are M (1 - b1), and
+    dividing by (1 - b1) again on loading is off by a rounding, which an exact resume cannot
+    afford. Stored beside them and put back after ``load_arrays``."""
+    return {f"exact.{name}.adam.{k}": getattr(agent.opts[name], attr)
+            for name in agent.opts for k, attr in (("M", "_M"), ("V", "_V"))}
 
 
 def save_state(path: Path, agent: MADDPG, cfg: TrainConfig, env: FormationEnv, buf: ReplayBuffer,
@@ -301,6 +315,7 @@ def save_state(path: Path, agent: MADDPG, cfg: TrainConfig, env: FormationEnv, b
     env_arrays, gens = env_state(env)
     arrays = {**agent.arrays(), **env_arrays, "loop.obs": loop.obs, "loop.ep_ret": loop.ep_ret,
               "loop.recent": np.array(loop.recent, float).reshape(-1, 2)}
+    arrays.update(_adam_exact(agent))
     rep = buf.state()
     if with_replay:
         arrays["replay.rows"] = rep["rows"]
@@ -310,10 +325,6 @@ def save_state(path: Path, agent: MADDPG, cfg: TrainConfig, env: FormationEnv, b
                        "last": loop.last, "n_envs": env.B, "replay_saved": bool(with_replay),
                        "replay_ptr": rep["ptr"], "replay_size": len(buf)})
     return checkpoint.save(path, arrays, cfg, meta)
-
-
-def _saved_arrays(agent, env, buf, loop):
-    return agent.arrays()
 
 
 def _config_differences(a: TrainConfig, b: TrainConfig) -> list:
@@ -326,7 +337,7 @@ def load_state(path: Path, cfg: TrainConfig, agent: MADDPG, env: FormationEnv, b
     """Restore a resumable state written by :func:`save_state` (or an older run's final.npz,
     which holds no environment or replay: then the environments restart and the replay
     refills). Returns the loop state; ValueError if the checkpoint does not fit ``cfg``."""
-    arrays, saved_cfg, meta = checkpoint.load(path, extra=_resume_specs(env, buf))
+    arrays, saved_cfg, meta = checkpoint.load(path, extra=_resume_specs(agent, env, buf))
     diff = _config_differences(cfg, saved_cfg)
     if diff:
         raise ValueError(f"{path} was trained with another configuration; resume with the same "
@@ -338,6 +349,9 @@ def load_state(path: Path, cfg: TrainConfig, agent: MADDPG, env: FormationEnv, b
         if key not in meta:
             raise ValueError(f"{path} has no {key!r}: not a resumable checkpoint")
     agent.load_arrays(arrays)
+    for key, a in _adam_exact(agent).items():
+        if key in arrays:
+            a[...] = arrays[key]
     try:
         rng.bit_generator.state = meta["rng_state"]
     except (TypeError, ValueError, KeyError) as e:
@@ -495,6 +509,10 @@ def _train_locked(cfg, scenario, seed, out, resume, progress, progress_every, sa
     if out is not None:
         for tmp in [*out.glob(".*.tmp.npz"), *out.glob(".*.tmp.csv")]:   # left by a killed writer
             tmp.unlink()
+        if not resume:    # a new run replaces an earlier run's files (a stale resume.npz would
+            for name in ("resume.npz", "final.npz", "best.npz"):     # not match the new logs)
+                if (out / name).is_file() or (out / name).is_symlink():
+                    (out / name).unlink()
     agent = MADDPG(env.N, env.obs_dim, env.act_dim, cfg, rng)
     res = TrainResult(agent)
     buf = ReplayBuffer(cfg.buffer_size, env.N, env.obs_dim, env.act_dim, np.dtype(cfg.dtype))
@@ -679,7 +697,7 @@ def build_config(args) -> tuple[TrainConfig, Scenario]:
 def main(argv=None) -> int:
     prog = "python -m formation_np.train"
     ap = cli.ArgumentParser(prog=prog, description=__doc__,
-                            formatter_class=cli.argparse.RawDescriptionHelpFormatter)
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS))
     ap.add_argument("--seed", type=cli.nonnegative_int, default=0)
     ap.add_argument("--out", default="runs/latest", help="output folder (default runs/latest)")

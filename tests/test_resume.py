@@ -1,0 +1,100 @@
+"""Exact resume: a run stopped and resumed ends with bit-identical weights to the straight run
+(networks, targets, Adam moments, counters, replay, generators, environments all restored)."""
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from formation_np import checkpoint
+from formation_np.config import preset
+from formation_np.train import TrainingStopped, read_log, train
+
+CFG = preset("smoke").replace(total_transitions=1200, warmup=200, eval_every=400, hidden=(8, 8),
+                              eval_random_starts=1)
+
+
+def quiet(s):
+    pass
+
+
+def weights(path):
+    arrays, _, meta = checkpoint.load(path)
+    return arrays, meta
+
+
+def assert_same_learner(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("straight")
+    res = train(CFG, seed=3, out_dir=out, progress=quiet)
+    return out, res
+
+
+def test_stop_at_an_evaluation_and_resume_is_bit_identical(straight, tmp_path):
+    out, res = straight
+    train(CFG.replace(total_transitions=400), seed=3, out_dir=tmp_path, progress=quiet)
+    logs = []
+    train(CFG, seed=3, out_dir=tmp_path, resume=True, progress=logs.append)
+    assert any("resumed at 400" in s and "not exact" not in s for s in logs)
+    a, meta_a = weights(out / "final.npz")
+    b, meta_b = weights(tmp_path / "final.npz")
+    assert_same_learner(a, b)
+    assert meta_a["transitions"] == meta_b["transitions"] == 1200
+    assert meta_a["rng_state"] == meta_b["rng_state"]
+    # the logs of the two runs agree row for row (apart from the wall-clock seconds)
+    assert (out / "episodes.csv").read_text() == (tmp_path / "episodes.csv").read_text()
+    ev_a, ev_b = read_log(out / "evals.csv"), read_log(tmp_path / "evals.csv")
+    assert [dict(e, seconds=0) for e in ev_a] == [dict(e, seconds=0) for e in ev_b]
+
+
+def test_sigterm_mid_interval_then_resume_is_bit_identical(straight, tmp_path):
+    """SIGTERM arrives between two evaluations (at the 30th progress line, one a vector step):
+    the run finishes the step, saves resume.npz, raises TrainingStopped; the resumed run ends
+    where the straight run ends, bit for bit."""
+    out, _ = straight
+    calls = []
+
+    def progress(line):
+        calls.append(line)
+        if len(calls) == 30:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    with pytest.raises(TrainingStopped) as e:
+        train(CFG, seed=3, out_dir=tmp_path, progress=progress, progress_every=0.0)
+    assert e.value.saved == tmp_path / "resume.npz" and e.value.signum == signal.SIGTERM
+    stopped_at = e.value.transitions
+    assert 0 < stopped_at < CFG.total_transitions and stopped_at % 400 != 0
+    _, meta = weights(tmp_path / "resume.npz")
+    assert meta["transitions"] == stopped_at and meta["replay_saved"]
+    assert not (tmp_path / "final.npz").exists()
+    train(CFG, seed=3, out_dir=tmp_path, resume=True, progress=quiet)
+    a, _ = weights(out / "final.npz")
+    b, _ = weights(tmp_path / "final.npz")
+    assert_same_learner(a, b)
+    assert (out / "episodes.csv").read_text() == (tmp_path / "episodes.csv").read_text()
+
+
+def test_resume_without_replay_is_not_exact_and_says_so(straight, tmp_path):
+    out, _ = straight
+    train(CFG.replace(total_transitions=400), seed=3, out_dir=tmp_path, progress=quiet, save_replay="never")
+    logs = []
+    train(CFG, seed=3, out_dir=tmp_path, resume=True, progress=logs.append, save_replay="never")
+    assert any("not exact" in s for s in logs)
+    a, _ = weights(out / "final.npz")
+    b, _ = weights(tmp_path / "final.npz")
+    assert int(b["updates"]) < int(a["updates"])           # the refill costs updates
+    assert not np.array_equal(a["actors.params"], b["actors.params"])
+
+
+def test_resume_refuses_another_configuration(straight, tmp_path):
+    train(CFG.replace(total_transitions=400), seed=3, out_dir=tmp_path, progress=quiet)
+    with pytest.raises(ValueError, match=r"another configuration.*gamma"):
+        train(CFG.replace(gamma=0.5), seed=3, out_dir=tmp_path, resume=True, progress=quiet)
+    with pytest.raises(ValueError, match="resume.npz"):
+        train(CFG, seed=3, out_dir=tmp_path / "empty", resume=True, progress=quiet)
