@@ -15,40 +15,49 @@
 #
 # $$z_l = h_{l-1} W_l + b_l, \qquad h_l = \sigma(z_l),$$
 #
-# and backpropagation applies the chain rule from the loss backwards:
+# and backpropagation applies the chain rule from the loss backwards, the four equations
+# (BP1)-(BP4), with $\delta_l = \partial L / \partial z_l$:
 #
-# $$\delta_l = \frac{\partial L}{\partial h_l} \odot \sigma'(z_l), \quad
-# \frac{\partial L}{\partial W_l} = h_{l-1}^\top \delta_l, \quad
-# \frac{\partial L}{\partial b_l} = \textstyle\sum_B \delta_l, \quad
-# \frac{\partial L}{\partial h_{l-1}} = \delta_l W_l^\top .$$
+# $$\text{(BP1)}\ \delta_L = \frac{\partial L}{\partial h_L} \odot \sigma_L'(z_L), \qquad
+# \text{(BP2)}\ \delta_l = (\delta_{l+1} W_{l+1}^\top) \odot \sigma'(z_l),$$
+# $$\text{(BP3)}\ \frac{\partial L}{\partial b_l} = \textstyle\sum_B \delta_l, \qquad
+# \text{(BP4)}\ \frac{\partial L}{\partial W_l} = h_{l-1}^\top \delta_l, \qquad
+# \frac{\partial L}{\partial x} = \delta_1 W_1^\top .$$
 #
 # The last one, the gradient with respect to the *input*, is what MADDPG's actor update needs:
 # $\partial Q / \partial a$ flows through the critic into the actor (chapter 05).
-# Here is the whole forward and backward pass of `formation_np.nn.MLP`:
+# Here is the whole forward and backward pass, from the plain reference `formation_np.plain`
+# (one network, ReLU hidden layers, an identity output: what every network here uses). The
+# fast, stacked `formation_np.nn.MLP` that trains computes the same numbers
+# (`tests/test_plain.py`); chapter 11 shows how it is made fast.
 
 # %%
 import numpy as np
 
-from formation_np import book
+from formation_np import book, plain
 from formation_np.gradcheck import numerical_grad, rel_error
-from formation_np.nn import MLP, activation_grad
+from formation_np.nn import MLP
 
-book.show(MLP.forward)
-book.show(MLP.backward)
-book.show(activation_grad)
+book.show(plain.forward)
+book.show(plain.backward)
 
 # %% [markdown]
 # ## Stacks: K networks in one matmul
 # MADDPG here has 4 actors, 4 critics and 12 approximators of identical shape. One `MLP` holds
 # a stack of K of them: weights $(K, \text{in}, \text{out})$, inputs $(K, B, \text{in})$, one
-# batched matmul per layer. Network $k$ only ever touches row $k$.
+# batched matmul per layer. Network $k$ only ever touches row $k$. The actors output the
+# *pre-tanh* value $u = \mu(o)$ (an identity output layer); the action is $a = \tanh(u)$,
+# applied by the learner, so that $u$ itself can be penalised (chapter 05).
 
 # %%
 rng = np.random.default_rng(0)
-actors = MLP((16, 64, 64, 2), K=4, output="tanh", rng=rng)
+actors = MLP((16, 64, 64, 2), K=4, output="identity", rng=rng)
 print("weights of layer 1:", actors.weights[0].shape, "| all parameters:", actors.params.shape)
 obs = rng.standard_normal((4, 32, 16))
-print("actions:", actors(obs).shape)
+u = actors(obs)
+print("pre-tanh outputs u:", u.shape, "| actions tanh(u) in", (-1, 1))
+lone = plain.from_stack(actors, 2)                  # network 2 of the stack, as a plain Net
+assert np.allclose(plain.forward(lone, obs[2])[0], u[2])
 
 # %% [markdown]
 # ## The bias trick
@@ -126,6 +135,13 @@ assert losses[-1] < losses[0]
 # > layer so initial actions and Q-values start near zero.
 #
 # ## Exercises
-# 1. Derive $\sigma'$ for tanh in terms of the output $h$ alone. Why does `backward` only need the outputs?
-# 2. Break `activation_grad` (e.g. drop the square in tanh's derivative) and watch the check fail.
-# 3. Show that stacking is exact: the gradient of network 0 in a stack of 3 equals that of a lone copy.
+# Hints are below; worked solutions are in `chapters/solutions/02_neural_networks.py`, run by
+# `tests/test_chapters.py` (run it yourself: `python chapters/solutions/02_neural_networks.py`).
+# 1. Derive $\sigma'$ for tanh in terms of the output $h$ alone. Why can `nn.activation_grad`
+#    work from the stored outputs instead of the pre-activations?
+#    *Hint:* differentiate $\tanh z = \sinh z / \cosh z$; for ReLU, when is $h > 0$?
+# 2. Break `plain.backward` (e.g. drop the ReLU mask in (BP2)) in a copy and watch the gradient
+#    check fail. *Hint:* wrap your broken copy in a function and compare with `numerical_grad`.
+# 3. Show that stacking is exact: the gradient of network 0 in a stack of 3 equals that of a
+#    lone copy. *Hint:* `plain.from_stack(stack, 0)` gives the lone copy; give the other networks
+#    a zero `dy`.

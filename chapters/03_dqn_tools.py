@@ -19,20 +19,28 @@
 #
 # ## 1. Adam
 # Kingma & Ba's Algorithm 1: running means of the gradient and of its square, bias-corrected.
-# The code keeps the two means without their $(1-\beta)$ factors, which saves passes over the
-# parameters; the docstring shows the algebra, and `tests/test_optim.py` checks every step and
-# both moments against Algorithm 1 written out.
+# With gradient $g_t$ at step $t$:
+#
+# $$m_t = \beta_1 m_{t-1} + (1-\beta_1) g_t, \quad v_t = \beta_2 v_{t-1} + (1-\beta_2) g_t^2, \quad
+# \hat m_t = \frac{m_t}{1-\beta_1^t}, \quad \hat v_t = \frac{v_t}{1-\beta_2^t}, \quad
+# \theta_t = \theta_{t-1} - \alpha \frac{\hat m_t}{\sqrt{\hat v_t} + \epsilon}.$$
+#
+# Here it is line by line, from the plain reference `formation_np.plain`. The `formation_np.optim.Adam`
+# that trains is the *same* algorithm rearranged (it keeps $m/(1-\beta_1)$ and $v/(1-\beta_2)$
+# and folds both bias corrections into one scalar, Kingma & Ba's "efficient" form, fewer passes
+# over the parameters); `tests/test_plain.py` and `tests/test_optim.py` check that both give the
+# same steps and moments.
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
-from formation_np import book
+from formation_np import book, plain
 from formation_np.nn import MLP, mse
 from formation_np.optim import Adam, soft_update
 from formation_np.replay import ReplayBuffer
 
-book.show(Adam.step)
+book.show(plain.Adam)
 
 # %% [markdown]
 # The first step with a constant gradient $g$ moves every parameter by $-\alpha\,\mathrm{sign}(g)$,
@@ -105,6 +113,15 @@ assert 95 <= k + 1 <= 105
 # > `updates_per_step`).
 #
 # ## Exercises
-# 1. Implement Adam's "efficient" form (Kingma & Ba, end of Sec. 2) and check it matches.
-# 2. What happens to the replay buffer's sampling when `size < capacity`? Find the line that handles it.
+# Hints are below; solutions are in `chapters/solutions/03_dqn_tools.py`, run by
+# `tests/test_chapters.py`.
+# 1. `formation_np.optim.Adam.step` is Algorithm 1 rearranged. Write the algebra that turns
+#    $\alpha \hat m_t / (\sqrt{\hat v_t} + \epsilon)$ into its
+#    $\alpha_t M_t / (\sqrt{V_t} + \epsilon c_t)$, then check numerically that `optim.Adam` and
+#    `plain.Adam` take the same 50 steps on one gradient sequence.
+#    *Hint:* put $M = m/(1-\beta_1)$, $V = v/(1-\beta_2)$, $c_t = \sqrt{(1-\beta_2^t)/(1-\beta_2)}$.
+# 2. What happens to the replay buffer's sampling when `size < capacity`? Find the line that
+#    handles it. *Hint:* `ReplayBuffer.sample` draws indices below what?
 # 3. Set $\tau = 1$ (a hard copy every update): what does that do to the stability of Eq. (6)?
+#    *Hint:* fit $Q$ to a target computed from the very network being fitted, on
+#    $Q(s) = r + \gamma Q(s)$ with $\gamma$ near 1, and watch the iterates.

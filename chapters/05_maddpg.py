@@ -33,48 +33,86 @@
 #
 # $$\hat y = r_i + \gamma\, Q'_i\big(s', \hat\mu'^1_i(o'_1), \dots, \mu'_i(o'_i), \dots, \hat\mu'^N_i(o'_N)\big). \tag{13}$$
 #
-# ## The update, piece by piece
-# All 4 actors are one stacked network, as are the 4 critics and the 12 approximators, so each
-# piece below is one batched forward and backward — no loop over agents. The `has_ones=True`
-# arguments are chapter 02's bias trick: a network's input carries a column of ones, and the
-# update adds it to the observations once (`_with_ones`) rather than in every forward pass.
+# ## Eq. (13) as implemented, and the actor's penalty
+# The code applies (13) with three more terms, each a setting of `TrainConfig`: the reward is
+# scaled by $c$ = `reward_scale` (0.1), a terminal transition ($d_i = 1$, robot $i$ collided)
+# does not bootstrap, and with `absorbing_collision` a collision is valued as if it lasted for
+# ever, $c\,r_i/(1-\gamma)$:
+#
+# $$y_i = c\,r_i + \gamma\,(1 - d_i)\, Q'_i\big(s', a'_1, \dots, a'_N\big)
+#   + d_i\,\frac{\gamma}{1-\gamma}\, c\, r_i,\qquad
+#   a'_i = \tanh \mu'_i(o'_i),\quad a'_j = \tanh\big(\text{mean of } \hat\mu'^j_i(o'_j)\big).$$
+#
+# The actors output the pre-tanh $u_i = \mu_i(o_i)$, $a_i = \tanh u_i$, and (10) is taken as the
+# gradient of the loss, with $\rho$ = `action_reg` ($10^{-3}$) keeping $\tanh$ unsaturated:
+#
+# $$L_{\text{actor},i} = -\frac1S \sum_s Q_i(s, a_1, \dots, \tanh u_i, \dots, a_N)
+#   + \frac{\rho}{S A} \sum_s \lVert u_i \rVert^2 .$$
+#
+# Every network's gradient is clipped to norm `grad_clip` (0.5) before its Adam step, and all
+# targets move by $\theta' \leftarrow \tau\theta + (1-\tau)\theta'$. The approximators'
+# log-std is clamped to $[-5, 2]$ (no gradient outside).
+#
+# ## The update, line by line
+# Here is one whole update from the plain reference `formation_np.plain`: a Python loop over
+# the agents, each step one of the equations above. The learner that trains,
+# `formation_np.maddpg.MADDPG`, stacks all 4 actors, 4 critics and 12 approximators into three
+# networks and has no loop over agents (chapter 11 shows how); `tests/test_plain.py` runs both
+# on the same batches for 20 updates and requires the same numbers to $10^{-10}$.
 
 # %%
 import numpy as np
 
-from formation_np import book, plots
+from formation_np import book, plain, plots
+from formation_np.config import preset
 from formation_np.maddpg import MADDPG
 
-book.show(MADDPG.update)
+book.show(plain.update)
 
 # %% [markdown]
-# **Eq. (12)**: the approximators are diagonal Gaussians $\mathcal N(\tanh m, e^{2\ell})$ over the
-# other agent's replayed (noisy, squashed) action; the gradients of the log-density and the
-# entropy come from `formation_np.distributions`.
+# In the stacked learner, approximator $k = i(N-1) + m$ is agent $i$'s model of agent
+# `others[i][m]` (the agents other than $i$, in order), and `slot[i, j]` says which network gives
+# $a'_j$ in critic $i$'s target: $j < N$ is target actor $j$, $N + k$ is target approximator $k$.
 
 # %%
-book.show(MADDPG.approx_loss)
-
-# %% [markdown]
-# **Eq. (13)**: `slot[i, j]` says which network supplies $a'_j$ in critic $i$'s target: agent $i$'s
-# own target actor when $j = i$, else its target approximator of $j$ (or, for the plain-MADDPG
-# ablation, $j$'s true target actor).
-
-# %%
-book.show(MADDPG.critic_target)
 rng = np.random.default_rng(0)
-from formation_np.config import preset
 agent = MADDPG(4, 16, 2, preset("point"), rng)
-print("slot table (rows: critic i, columns: agent j; < 4 = a target actor, >= 4 = an approximator):")
+print("others:", agent.others.tolist())
+print("slot table (rows: critic i, columns: agent j):")
 print(agent.slot)
 
 # %% [markdown]
-# **Eq. (10)**: agent $i$'s action is replaced by $\tanh(\mu_i(o_i))$ in *its own* critic's input,
-# the others' come from the replay sample; $-Q_i$ is back-propagated through the critic (whose
-# weights stay) into the actor.
+# ## One critic target by hand
+# Agent 0, the first transition of a random batch: its own target actor for $a'_0$, its three
+# target approximators' means for $a'_1, a'_2, a'_3$, the target critic, then the formula above.
 
 # %%
-book.show(MADDPG.actor_loss)
+from formation_np.replay import Batch
+
+S = 4
+b = Batch(rng.standard_normal((S, 4, 16)), rng.uniform(-1, 1, (S, 4, 2)), np.array([[-2.0] * 4] * S),
+          rng.standard_normal((S, 4, 16)), np.array([[0.0] * 4, [1.0] * 4] * 2))
+ref = plain.Agents.from_fast(agent)
+o2 = b.next_obs[:1]                                            # s' of transition 0
+a2 = [np.tanh(plain.forward(ref.actor_t[0], o2[:, 0])[0])]     # a'_0 = tanh mu'_0(o'_0)
+for j in (1, 2, 3):                                            # a'_j = tanh(mean of mu^'_0^j(o'_j))
+    a2.append(np.tanh(plain.forward(ref.approx_t[0][j], o2[:, j])[0][:, :2]))
+q2 = plain.forward(ref.critic_t[0], plain.critic_input(agent.config, 0, o2, a2))[0][0, 0]
+c, g = agent.config.reward_scale, agent.config.gamma
+y_live = c * -2.0 + g * q2                                     # d = 0: bootstraps
+y_crash = c * -2.0 + g / (1 - g) * c * -2.0                    # d = 1: absorbing, no Q'
+print(f"Q'_0 = {q2:.6f}; y (no collision) = {c} * -2 + {g} * {q2:.6f} = {y_live:.7f}")
+print(f"y (collision) = {c} * -2 + {g}/(1 - {g}) * {c} * -2 = {y_crash:.7f}")
+y_fast = agent.critic_target(b.next_obs, b.rew, b.done)        # (N, S, 1)
+assert np.isclose(y_fast[0, 0, 0], y_live, atol=1e-6) and np.isclose(y_fast[0, 1, 0], y_crash, atol=1e-6)
+print("MADDPG.critic_target agrees:", y_fast[0, :2, 0])
+
+# %% [markdown]
+# At $\gamma = 0.001$ (Table I) the bootstrap term $\gamma Q'$ is about 0.1 % of the target:
+# the critic is almost a one-step reward model, and *which* actions enter $Q'_i$ barely moves
+# $y$. So the ablation estimated vs. true target policies (`policy_estimation=False`, chapter
+# 09) cannot show what estimation buys at this discount; it can only show that estimation does
+# no harm. A longer horizon is needed for that (results with a horizon preset will be added).
 
 # %% [markdown]
 # ## A short training run
@@ -99,6 +137,14 @@ print(book.save(fig, "05_learning_curve.png"))
 # > agents; gradients are clipped to norm 0.5 per network; rewards are scaled by 0.1.
 #
 # ## Exercises
-# 1. Give one target approximator a constant output and predict $\hat y$ by hand; check with `critic_target`.
-# 2. Train with `policy_estimation=False` (plain MADDPG). Is the learning curve different? (Chapter 09 measures it.)
-# 3. Why must the actor update leave the critic's weights alone? What goes wrong if both move on $-Q$?
+# Hints are below; solutions are in `chapters/solutions/05_maddpg.py`, run by
+# `tests/test_chapters.py`.
+# 1. Give agent 0's target approximator of agent 2 a constant mean output (set its last layer's
+#    weights to 0 and its mean biases to $m$) and predict critic 0's target $y_0$ by hand for one
+#    transition; check it against `MADDPG.critic_target`. *Hint:* that approximator is
+#    $k = 0\cdot(N-1) + 1 = 1$ (`others[0] = [1, 2, 3]`); its output's first $A$ columns are the
+#    mean, so $a'_2 = \tanh m$; do not forget $c$, $(1 - d)$ and the absorbing term.
+# 2. Train with `policy_estimation=False` (plain MADDPG). Is the learning curve different? Why,
+#    at $\gamma = 0.001$, should you expect little difference? *Hint:* the paragraph above.
+# 3. Why must the actor update leave the critic's weights alone? What goes wrong if both move on
+#    $-Q$? *Hint:* what is the cheapest way for the critic to make $-Q$ small?

@@ -57,3 +57,18 @@ def test_chapter_runs_as_a_notebook_and_shows_figures(chapter, where, tmp_path, 
     pngs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
             if "image/png" in o.get("data", {})]
     assert pngs, f"{chapter.name} shows no figure inline (run from {where})"
+
+
+# the solutions of chapters 02, 03 and 05 (the others' are run by tests/test_exercises.py)
+SOLUTIONS = [ROOT / "chapters" / "solutions" / f"{c}.py"
+             for c in ("02_neural_networks", "03_dqn_tools", "05_maddpg")]
+
+
+@pytest.mark.parametrize("solution", SOLUTIONS, ids=lambda p: p.stem)
+def test_exercise_solution_runs(solution):
+    """Each solution checks its own answers (asserts); it must run clean."""
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    p = subprocess.run([sys.executable, str(solution)], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stdout.strip(), "a solution prints what it checked"
