@@ -1,0 +1,43 @@
+"""Solutions of chapter 06's exercises (run: python chapters/solutions/06_unicycle.py)."""
+import numpy as np
+
+from formation_np.exercises import check, one_step_tracking_error, turn_time
+
+
+def exercise_1():
+    """det M = cos(t) cos(t)/d - sin(t) (-sin(t)/d) = (cos^2 + sin^2)/d = 1/d, whatever the
+    heading. As d -> 0 the second row, w = (-sin t a_x + cos t a_y)/d, blows up: a sideways
+    request needs an unbounded turn rate, and at d = 0 the axle centre cannot move sideways at
+    all (M is not defined; J = M^-1 becomes singular, det J = d = 0)."""
+    def det(theta, d):
+        return 1.0 / d
+    return det
+
+
+def exercise_2():
+    """With one sub-step the heading is held for the whole step (at its midpoint value), so the
+    off-axle point leaves the commanded straight line by a term of order dt^2 in one step:
+    halving dt quarters the error. The fitted slope of log error against log dt is about 2.
+    tests/test_kinematics.py::test_integrated_step_error_is_second_order checks the same."""
+    dts = np.array([0.2, 0.1, 0.05, 0.025])
+    errs = np.array([one_step_tracking_error(h) for h in dts])
+    return float(np.polyfit(np.log(dts), np.log(errs), 1)[0])
+
+
+def exercise_3():
+    """A robot facing +x, commanded q = (cos 170deg, sin 170deg): its heading obeys
+    dtheta/dt = w = sin(phi - theta)/d, clipped at w_max = 1 rad/s. It turns at the limit almost
+    the whole way, so it needs about phi / w_max = 2.97 s: 3.0 s here (without the limits 1.0 s,
+    at up to 6.7 rad/s). That is a quarter of the 12 s episode spent turning around.
+    At exactly 180 deg, sin(phi - theta) = 0: the request is straight back, w = 0 and v = -1,
+    an (unstable) equilibrium. Only float rounding (sin(pi) = 1.2e-16) starts the turn; it grows
+    by e^(t/d) and takes about 9 s, so a robot commanded exactly backwards reverses for seconds."""
+    return turn_time(np.deg2rad(170.0)), turn_time(np.deg2rad(170.0), limits=False), turn_time(np.pi)
+
+
+if __name__ == "__main__":
+    check("06.1", exercise_1())
+    check("06.2", exercise_2())
+    t170, t_free, t180 = exercise_3()
+    check("06.3", t170)
+    print(f"without limits {t_free:.1f} s; at exactly 180 degrees {t180:.1f} s")

@@ -1,0 +1,359 @@
+"""Check functions for the chapters' exercises: ``check("07.1", your_answer)``.
+
+Each checker works the right answer out from the package itself, compares it with yours and
+says what differs, so an exercise can be checked without reading its solution
+(``chapters/solutions/``). ``check`` returns True or False and prints why; it raises
+ValueError for an exercise it does not know or an answer of the wrong shape.
+
+Exercises answered by a run rather than a number (04.1-04.3, 09.3, 10.1-10.3) are checked by
+``tests/test_exercises.py``, which runs their solutions.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from formation_np.config import EnvConfig
+from formation_np.consensus import Consensus, desired_positions
+from formation_np.kinematics import clip_speed, linearising_map, off_axle_point, unicycle_step
+from formation_np.scenario import load_scenario, paper_scenario
+
+_CHECKERS = {}
+
+
+def _exercise(name):
+    def register(fn):
+        _CHECKERS[name] = fn
+        return fn
+    return register
+
+
+def check(exercise: str, answer, verbose: bool = True) -> bool:
+    """Check ``answer`` to ``exercise`` ("00.1", "07.2", ...); print the verdict, return it."""
+    if exercise not in _CHECKERS:
+        raise ValueError(f"exercise must be one of {sorted(_CHECKERS)}, got {exercise!r}")
+    ok, why = _CHECKERS[exercise](answer)
+    if verbose:
+        print(f"{exercise}: {'correct' if ok else 'not yet'} - {why}")
+    return bool(ok)
+
+
+def exercises() -> list:
+    """The exercises that have a check function."""
+    return sorted(_CHECKERS)
+
+
+def _array(answer, shape, name="answer") -> np.ndarray:
+    a = np.asarray(answer, float)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    return a
+
+
+def _close(got, want, tol, what):
+    got, want = np.asarray(got, float), np.asarray(want, float)
+    err = float(np.max(np.abs(got - want))) if got.size else 0.0
+    return err <= tol, f"{what}: largest difference {err:.3g} (tolerance {tol:g})"
+
+
+# ---- chapter 00 ------------------------------------------------------------------------------
+def segment_distance(p1, p2, p3, p4) -> float:
+    """Smallest distance between the segments p1-p2 and p3-p4 in the plane (m)."""
+    def side(a, b, c):
+        return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    if side(p1, p2, p3) * side(p1, p2, p4) < 0 and side(p3, p4, p1) * side(p3, p4, p2) < 0:
+        return 0.0                                              # a proper crossing
+
+    def to_segment(x, a, b):
+        t = np.clip(np.dot(x - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+        return float(np.linalg.norm(x - (a + t * (b - a))))
+    return min(to_segment(p1, p3, p4), to_segment(p2, p3, p4), to_segment(p3, p1, p2), to_segment(p4, p1, p2))
+
+
+def crossing_pairs(starts: np.ndarray, targets: np.ndarray, tol: float = 0.05) -> set:
+    """Robot pairs (1-based, i < j) whose straight start-to-target paths cross or touch (come
+    within ``tol`` m of each other)."""
+    n = len(starts)
+    return {(i + 1, j + 1) for i in range(n) for j in range(i + 1, n)
+            if segment_distance(starts[i], targets[i], starts[j], targets[j]) < tol}
+
+
+@_exercise("00.1")
+def _c00_1(answer):
+    longest, pairs = answer
+    sc = paper_scenario()
+    dist = np.linalg.norm(sc.offsets - sc.initial_positions, axis=1)
+    want_longest, want_pairs = int(np.argmax(dist)) + 1, crossing_pairs(sc.initial_positions, sc.offsets)
+    pairs = {tuple(sorted(int(k) for k in p)) for p in pairs}
+    ok = int(longest) == want_longest and pairs == want_pairs
+    return ok, (f"longest way: robot {longest} ({'right' if int(longest) == want_longest else 'wrong'}); "
+                f"crossing pairs {sorted(pairs)} ({'right' if pairs == want_pairs else 'wrong'}; robots are numbered from 1)")
+
+
+@_exercise("00.2")
+def _c00_2(answer):
+    got = _array(answer, (4, 2), "targets")
+    sc = paper_scenario().with_reference([0.0, 0.0, np.pi / 4])
+    want = desired_positions(np.broadcast_to(sc.reference, (4, 3)), sc.offsets)
+    return _close(got, want, 1e-3, "targets of the formation turned by 45 degrees (m)")
+
+
+@_exercise("00.3")
+def _c00_3(answer):
+    sc = load_scenario(answer)
+    if sc.n_agents != 5:
+        return False, f"the scenario has {sc.n_agents} robots, a pentagon needs 5"
+    f = sc.offsets - sc.offsets.mean(0)
+    radius = np.linalg.norm(f, axis=1)
+    ang = np.sort(np.arctan2(f[:, 1], f[:, 0]))
+    gaps = np.diff(np.append(ang, ang[0] + 2 * np.pi))
+    regular = np.allclose(radius, radius.mean(), atol=1e-3) and np.allclose(gaps, 2 * np.pi / 5, atol=1e-3)
+    d = np.linalg.norm(sc.initial_positions[:, None] - sc.initial_positions[None], axis=-1) + 1e9 * np.eye(5)
+    apart = d.min() >= sc.safe_distance
+    return regular and apart, (f"offsets {'form' if regular else 'do not form'} a regular pentagon; "
+                               f"closest starts {d.min():.2f} m apart (need >= {sc.safe_distance} m)")
+
+
+# ---- chapter 01 ------------------------------------------------------------------------------
+@_exercise("01.1")
+def _c01_1(answer):
+    dt = 0.2
+    rng = np.random.default_rng(0)
+    p, q = rng.standard_normal(2)
+    e0 = 0.5 * (p * p + q * q)
+    p, q = p + q * dt, q - p * dt                      # one explicit Euler step of a = -p
+    return _close(float(answer), (0.5 * (p * p + q * q)) / e0, 1e-9, "energy factor of one explicit step at dt = 0.2 s")
+
+
+def pd_alone(kp, kd, steps=200, dt=0.2, a_max=3.0, v_max=1.0):
+    """Robot 4 alone under a = clip(kp e - kd q, +-a_max per axis), speed limit v_max.
+
+    kp, kd : arrays of the same shape (...). Returns (settling time s, overshoot m), each (...):
+    settling = first time after which |e| stays <= 0.1 m (inf if never); overshoot = the largest
+    distance travelled past the target along the initial direction."""
+    sc = paper_scenario()
+    kp, kd = np.broadcast_arrays(np.asarray(kp, float), np.asarray(kd, float))
+    p = np.broadcast_to(sc.initial_positions[3], kp.shape + (2,)).copy()
+    goal = sc.offsets[3]
+    u = (goal - p[..., :]) / np.linalg.norm(goal - p, axis=-1, keepdims=True)
+    q = np.zeros_like(p)
+    err, over = [], np.zeros(kp.shape)
+    for _ in range(steps):
+        a = np.clip(kp[..., None] * (goal - p) - kd[..., None] * q, -a_max, a_max)
+        q = clip_speed(q + a * dt, v_max)
+        p = p + q * dt
+        e = goal - p
+        over = np.maximum(over, -(e * u).sum(-1))
+        err.append(np.linalg.norm(e, axis=-1))
+    inside = np.array(err) <= 0.1                                        # (T, ...)
+    stays = np.flip(np.logical_and.accumulate(np.flip(inside, 0), 0), 0)
+    settle = np.where(stays.any(0), (stays.argmax(0) + 1) * dt, np.inf)
+    return settle, over
+
+
+@_exercise("01.2")
+def _c01_2(answer):
+    kp, kd = (float(x) for x in answer)
+    settle, over = pd_alone(np.array(kp), np.array(kd))
+    gk, gd = np.meshgrid(np.linspace(0.25, 6.0, 24), np.linspace(0.25, 6.0, 24))
+    s, o = pd_alone(gk, gd)
+    best = float(np.where(o < 0.02, s, np.inf).min())
+    ok = float(over) < 0.02 and float(settle) <= 1.1 * best
+    return ok, (f"kp = {kp}, kd = {kd}: overshoot {float(over):.3f} m (need < 0.02), settling {float(settle):.1f} s "
+                f"(the best on a grid of gains: {best:.1f} s; need within 10 %)")
+
+
+@_exercise("01.3")
+def _c01_3(answer):
+    ok = int(answer) == 5
+    return ok, ("a flock that may drift and turn as a whole keeps its shape only in the map invariant to "
+                "translation and rotation" + ("" if ok else f"; ({int(answer)}) is not"))
+
+
+# ---- chapter 04 ------------------------------------------------------------------------------
+@_exercise("04.4")
+def _c04_4(answer):
+    # E over a_2 ~ N(0.9, 0.1^2) of -(a_1 + a_2 - 1)^2 is -(a_1 - 0.1)^2 - 0.01: slope -0.2 at a_1 = 0.2
+    return _close(float(answer), -2 * (0.2 + 0.9 - 1), 0.05, "slope dQ/da_1 at a_1 = 0.2 of the refitted critic")
+
+
+# ---- chapter 06 ------------------------------------------------------------------------------
+@_exercise("06.1")
+def _c06_1(answer):
+    if not callable(answer):
+        raise TypeError("answer must be a function det(theta, d)")
+    th, d = np.meshgrid(np.linspace(-3, 3, 7), np.array([0.05, 0.15, 0.5]))
+    want = np.array([[np.linalg.det(linearising_map(np.array(t), float(dd))) for t, dd in zip(rt, rd)]
+                     for rt, rd in zip(th, d)])
+    got = np.array([[float(answer(t, dd)) for t, dd in zip(rt, rd)] for rt, rd in zip(th, d)])
+    return _close(got, want, 1e-9, "det M(theta, d) on a grid of headings and d = 0.05, 0.15, 0.5 m")
+
+
+def one_step_tracking_error(dt: float, substeps: int = 1, d: float = 0.15) -> float:
+    """Distance between the off-axle point after one unlimited step and p + q dt (m)."""
+    r, theta, q = np.zeros(2), np.array(0.3), np.array([0.2, 0.9])
+    p0 = off_axle_point(r, theta, d)
+    r1, th1, _ = unicycle_step(r, theta, q, dt, d, np.inf, np.inf, substeps)
+    return float(np.linalg.norm(off_axle_point(r1, th1, d) - (p0 + q * dt)))
+
+
+@_exercise("06.2")
+def _c06_2(answer):
+    dts = np.array([0.2, 0.1, 0.05, 0.025])
+    errs = np.array([one_step_tracking_error(h) for h in dts])
+    order = float(np.polyfit(np.log(dts), np.log(errs), 1)[0])
+    return _close(float(answer), order, 0.3, f"order of the one-step tracking error in dt (measured {order:.2f})")
+
+
+def turn_time(phi: float, limits: bool = True, dt: float = 0.2, tol: float = 0.05, seconds: float = 30.0):
+    """Seconds until a robot facing +x, commanded q = (cos phi, sin phi), heads within tol of phi."""
+    r, theta = np.zeros(2), np.array(0.0)
+    q = np.array([np.cos(phi), np.sin(phi)])
+    vmax, wmax = (1.0, 1.0) if limits else (np.inf, np.inf)
+    for k in range(int(round(seconds / dt))):
+        r, theta, _ = unicycle_step(r, theta, q, dt, 0.15, vmax, wmax, 4)
+        if abs((float(theta) - phi + np.pi) % (2 * np.pi) - np.pi) < tol:
+            return (k + 1) * dt
+    return np.inf
+
+
+@_exercise("06.3")
+def _c06_3(answer):
+    want = turn_time(np.deg2rad(170.0))
+    return _close(float(answer), want, 0.2 + 1e-9, "seconds until the heading is within 0.05 rad of 170 degrees")
+
+
+# ---- chapter 07 ------------------------------------------------------------------------------
+def ring_with_leader() -> np.ndarray:
+    """L + G of the 4-ring with robot 1 (index 0) pinned at gain 1."""
+    cons = Consensus.build(4, "ring", leaders=[0])
+    A = cons.A
+    return np.diag(A.sum(1)) - A + np.diag(cons.gains)
+
+
+@_exercise("07.1")
+def _c07_1(answer):
+    got = np.sort(_array(answer, (4,), "eigenvalues"))
+    return _close(got, np.linalg.eigvalsh(ring_with_leader()), 1e-3, "eigenvalues of L + G")
+
+
+def steady_lag(speed=0.2, dt=0.2, eps=0.25, steps=600) -> np.ndarray:
+    """x estimate minus reference x of each robot after ``steps``: reference moving at ``speed``
+    m/s along x, pinned ring consensus without feedforward (4,)."""
+    cons = Consensus.build(4, "ring", leaders=[0], eps=eps, feedforward=False)
+    est, ref = np.zeros((1, 4, 3)), np.zeros(3)
+    vel = np.array([speed, 0.0, 0.0])
+    for _ in range(steps):
+        est = cons.step(est, ref, vel, dt)
+        ref = ref + dt * vel
+    return est[0, :, 0] - ref[0]
+
+
+@_exercise("07.2")
+def _c07_2(answer):
+    return _close(_array(answer, (4,), "lags"), steady_lag(), 1e-3, "steady x lag of each robot (m)")
+
+
+def switching_halves_error(steps=400) -> float:
+    """Distance to the reference after ``steps`` steps on the 4-ring whose links alternate between
+    {1-2, 3-4} and {2-3, 4-1} every step (robot 1 the leader)."""
+    cons = Consensus.build(4, "ring", leaders=[0], eps=0.25)
+    halves = []
+    for pairs in ([(0, 1), (2, 3)], [(1, 2), (3, 0)]):
+        m = np.zeros((1, 4, 4))
+        for i, j in pairs:
+            m[0, i, j] = m[0, j, i] = 1.0
+        halves.append(m)
+    est = np.random.default_rng(0).uniform(-1, 1, (1, 4, 3))
+    for k in range(steps):
+        est = cons.step(est, np.zeros(3), links=halves[k % 2])
+    return float(np.abs(est).max())
+
+
+@_exercise("07.3")
+def _c07_3(answer):
+    converges = switching_halves_error() < 1e-6
+    ok = bool(answer) == converges
+    return ok, f"switching between the two halves {'converges' if converges else 'does not converge'}"
+
+
+# ---- chapter 08 ------------------------------------------------------------------------------
+def paper_start_rewards() -> np.ndarray:
+    """Rewards (16) after one zero-action step from the paper's start, point model (4,)."""
+    from formation_np.env import FormationEnv
+    env = FormationEnv(config=EnvConfig(robot="point", random_headings=False))
+    env.reset(np.random.default_rng(0), random_prob=0.0)
+    return env.step(np.zeros((1, 4, 2)))[1][0]
+
+
+@_exercise("08.1")
+def _c08_1(answer):
+    got = _array(answer, (2,), "(r_2, r_3)")
+    return _close(got, paper_start_rewards()[1:3], 1e-6, "rewards of robots 2 and 3 after one zero-action step")
+
+
+def pd_episode_end(rule: str, kp=1.0, kd=1.6):
+    """Step (1-based) at which the chapter-01 PD controller's paper-start episode ends under
+    ``rule`` by a collision, or None if it survives all 60 steps (point model)."""
+    from formation_np.env import FormationEnv
+    env = FormationEnv(config=EnvConfig(robot="point", random_headings=False, collision_rule=rule))
+    obs = env.reset(np.random.default_rng(0), random_prob=0.0)
+    for k in range(env.config.episode_steps):
+        a = np.clip((kp * obs[..., 2:4] - kd * obs[..., 0:2]) / env.config.a_max, -1, 1)
+        obs, _, term, _, _ = env.step(a)
+        if term.any():
+            return k + 1
+    return None
+
+
+@_exercise("08.2")
+def _c08_2(answer):
+    want = {rule: pd_episode_end(rule) for rule in ("literal", "deepening", "radius")}
+    got = {rule: answer.get(rule) for rule in want}
+    return got == want, f"collision steps {got}" + ("" if got == want else f"; the environment says {want}")
+
+
+@_exercise("08.3")
+def _c08_3(answer):
+    sc = load_scenario(answer)
+    if sc.n_agents != 3:
+        return False, f"the scenario has {sc.n_agents} robots, the exercise asks for 3"
+    p, goal = sc.initial_positions, desired_positions(np.broadcast_to(sc.reference, (3, 3)), sc.offsets)
+    line = abs(np.cross(p[1] - p[0], p[2] - p[0])) < 1e-9
+    order = np.argsort(p[:, 0] if np.ptp(p[:, 0]) > 0 else p[:, 1])
+    swapped = np.allclose(goal[order[0]], p[order[-1]]) and np.allclose(goal[order[-1]], p[order[0]])
+    return line and swapped, (f"starts {'on' if line else 'not on'} a line; the two end robots "
+                              f"{'swap' if swapped else 'do not swap'} places")
+
+
+# ---- chapter 09 ------------------------------------------------------------------------------
+def shipped_evals(robot: str = "unicycle") -> list:
+    import csv
+    path = Path(__file__).parent / "weights" / f"{robot}_evals.csv"
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@_exercise("09.1")
+def _c09_1(answer):
+    ev = shipped_evals()
+    t = np.array([int(e["transitions"]) for e in ev])
+    strict = np.array([float(e["paper_strict"]) for e in ev])
+    first = int(t[np.argmax(strict > 0)])
+    frac = float(strict[t > first].mean())
+    got_first, got_frac = answer
+    ok = int(got_first) == first and abs(float(got_frac) - frac) < 0.01
+    return ok, (f"first strict pass after {got_first} transitions ({'right' if int(got_first) == first else 'wrong'}), "
+                f"later evaluations passing {float(got_frac):.2f} ({'right' if abs(float(got_frac) - frac) < 0.01 else 'wrong'})")
+
+
+@_exercise("09.2")
+def _c09_2(answer):
+    want = []
+    for gamma in (0.001, 0.95):
+        q = 0.0
+        for _ in range(2000):                       # value iteration of a constant reward of -0.6
+            q = -0.6 + gamma * q
+        want.append(gamma * q / (-0.6 + gamma * q))
+    return _close(_array(answer, (2,), "shares"), want, 1e-3, "bootstrap share of the target at gamma = 0.001, 0.95")
