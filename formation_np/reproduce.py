@@ -2,7 +2,9 @@
 
 ``[--out DIR] [--train] [--seed S] [--window W]``. By default everything comes from the weights
 and training log shipped in the package (seconds, headless). ``--train`` first retrains the
-unicycle policy from scratch (minutes) into ``runs/reproduce`` and draws from that instead.
+policy from scratch (minutes) into ``runs/reproduce`` and draws from that instead.
+``--policy horizon`` draws them from the gamma = 0.9 policy of the ``horizon`` preset instead of
+the paper-recipe (gamma = 0.001) ``unicycle`` policy.
 
 | fig | what | data |
 |---|---|---|
@@ -45,6 +47,9 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fig", required=True, help="figure number 1..10, 'gif' or 'all'")
     ap.add_argument("--out", default="figures", help="output folder (default figures/)")
+    ap.add_argument("--policy", default="unicycle", choices=["unicycle", "horizon"],
+                    help="the shipped policy to draw: unicycle (gamma = 0.001, the paper's recipe; "
+                         "default) or horizon (gamma = 0.9)")
     ap.add_argument("--train", action="store_true", help="retrain from scratch first (minutes)")
     ap.add_argument("--seed", type=int, default=0, help="seed of --train")
     ap.add_argument("--window", type=int, default=200, help="moving-average window of Fig. 2 (episodes)")
@@ -62,12 +67,12 @@ def main(argv=None) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    ckpt, log = shipped_checkpoint("unicycle"), shipped_log("unicycle")
+    ckpt, log = shipped_checkpoint(args.policy), shipped_log(args.policy)
     if args.train:
         from formation_np.config import preset
         from formation_np.train import train
         run_dir = Path("runs") / "reproduce"
-        train(preset("unicycle"), seed=args.seed, out_dir=run_dir, progress=lambda s: print(s, flush=True))
+        train(preset(args.policy), seed=args.seed, out_dir=run_dir, progress=lambda s: print(s, flush=True))
         ckpt, log = run_dir / "best.npz", run_dir / "episodes.csv"
     try:
         policy, cfg, meta = load_policy(ckpt)
