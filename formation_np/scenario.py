@@ -27,6 +27,16 @@ PAPER_STARTS = ((-1.83, -1.82), (1.78, 1.80), (-2.01, 2.135), (2.135, 2.135))
 PAPER_OFFSETS = ((1.5, 1.5), (-1.5, 1.5), (1.5, -1.5), (-1.5, -1.5))
 _KEYS = {"initial_positions", "offsets", "initial_headings", "reference", "graph",
          "safe_distance", "v_max"}
+#: Bounds of a scenario (a file outside them is refused, with a message that names the bound):
+#: coordinates and offsets within +-MAX_COORD m (10 km: far beyond any formation, and the
+#: squares of the distances stay exact in float64); at most MAX_ROBOTS robots; no two robots
+#: starting closer than MIN_START_SEPARATION m (they would overlap), no two targets (offsets)
+#: closer than the safe distance (the formation itself would be a collision); a scenario file
+#: of at most MAX_FILE_BYTES.
+MAX_COORD = 1e4
+MAX_ROBOTS = 256
+MIN_START_SEPARATION = 0.1
+MAX_FILE_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -74,11 +84,27 @@ class Scenario:
         for name, x in arrays.items():
             if not np.all(np.isfinite(x)):
                 raise ValueError(f"{name} must be finite numbers")
-        if not (np.isfinite(self.safe_distance) and self.safe_distance > 0):
+        for name in ("initial_positions", "offsets", "reference", "reference_velocity"):
+            if np.abs(arrays[name]).max() > MAX_COORD:
+                raise ValueError(f"{name} must lie within +-{MAX_COORD:g} (m, rad), got "
+                                 f"{np.abs(arrays[name]).max():.3g}")
+        if np.abs(h).max() > MAX_COORD:
+            raise ValueError(f"initial_headings must lie within +-{MAX_COORD:g} rad")
+        if len(p) > MAX_ROBOTS:
+            raise ValueError(f"at most {MAX_ROBOTS} robots (scenario.MAX_ROBOTS), got {len(p)}")
+        if not (np.isfinite(self.safe_distance) and 0 < self.safe_distance <= MAX_COORD):
             raise ValueError(f"safe_distance must be a positive distance in m, got {self.safe_distance}")
-        if not (np.isfinite(self.v_max) and self.v_max > 0):
+        if not (np.isfinite(self.v_max) and 0 < self.v_max <= MAX_COORD):
             raise ValueError(f"v_max must be a positive speed in m/s, got {self.v_max}")
-        graph_edges(self.graph, len(p))   # validates
+        i, j, d = _closest_pair(p)
+        if d < MIN_START_SEPARATION:
+            raise ValueError(f"initial_positions: robots {i} and {j} start {d:.3g} m apart, closer "
+                             f"than {MIN_START_SEPARATION} m (scenario.MIN_START_SEPARATION)")
+        i, j, d = _closest_pair(f)
+        if d < self.safe_distance:
+            raise ValueError(f"offsets: the targets of robots {i} and {j} are {d:.3g} m apart, closer "
+                             f"than the safe distance {self.safe_distance} m")
+        _check_graph(self.graph, len(p))
         for name, x in arrays.items():
             object.__setattr__(self, name, x)
 
@@ -91,6 +117,30 @@ class Scenario:
         return replace(self, reference=np.asarray(reference, float))
 
 
+def _closest_pair(p: np.ndarray):
+    """(i, j, distance) of the two closest points of p (N, 2)."""
+    d = np.sqrt(((p[:, None] - p[None]) ** 2).sum(-1)) + np.diag(np.full(len(p), np.inf))
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    return int(min(i, j)), int(max(i, j)), float(d[i, j])
+
+
+def _check_graph(graph, n: int) -> None:
+    """A graph name or a list of [i, j] pairs of distinct robot indices in 0..n-1 (integers,
+    not bools or floats); ValueError otherwise."""
+    if isinstance(graph, str):
+        graph_edges(graph, n)
+        return
+    if not isinstance(graph, (list, tuple, np.ndarray)):
+        raise ValueError(f"graph must be a name or a list of [i, j] edges, got {type(graph).__name__}")
+    for e in graph:
+        if (not isinstance(e, (list, tuple, np.ndarray)) or len(e) != 2
+                or not all(isinstance(k, (int, np.integer)) and not isinstance(k, bool) for k in e)):
+            raise ValueError(f"graph edges must be pairs [i, j] of robot indices, got {e!r}"[:200])
+        if not (0 <= e[0] < n and 0 <= e[1] < n) or e[0] == e[1]:
+            raise ValueError(f"graph edge {list(e)!r} must join two different robots in 0..{n - 1}")
+    graph_edges(graph, n)
+
+
 def paper_scenario() -> Scenario:
     """The paper's experiment: Sec. IV starts, Table II offsets, centre at the origin, theta_c = 0."""
     return Scenario()
@@ -99,12 +149,18 @@ def paper_scenario() -> Scenario:
 def load_scenario(path) -> Scenario:
     """Read a scenario JSON file (see the module docstring); errors name the offending key."""
     path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"scenario file {path} does not exist")
+    if path.stat().st_size > MAX_FILE_BYTES:
+        raise ValueError(f"scenario file {path} is larger than {MAX_FILE_BYTES} bytes (scenario.MAX_FILE_BYTES)")
     try:
         data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"scenario file {path} does not exist") from None
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"scenario file {path} is not valid JSON: {e}") from None
+    except RecursionError:
+        raise ValueError(f"scenario file {path} is nested too deeply") from None
+    except OSError as e:
+        raise ValueError(f"scenario file {path} cannot be read ({e.strerror or e})") from None
     if not isinstance(data, dict):
         raise ValueError(f"scenario file {path} must hold a JSON object with keys {sorted(_KEYS)}")
     unknown = set(data) - _KEYS
@@ -117,20 +173,37 @@ def load_scenario(path) -> Scenario:
     for key, value in data.items():
         if key in ("safe_distance", "v_max"):
             if not isinstance(value, (int, float)) or isinstance(value, bool):
-                raise ValueError(f"scenario file {path}: {key!r} must be a number, got {value!r}")
+                raise ValueError(f"scenario file {path}: {key!r} must be a number, got {value!r}"[:300])
+            try:
+                value = float(value)
+            except OverflowError:
+                raise ValueError(f"scenario file {path}: {key!r} is too large") from None
         elif key == "graph":
             if not isinstance(value, (str, list)):
                 raise ValueError(f"scenario file {path}: 'graph' must be a name or a list of [i, j] edges")
         else:
+            if not _numbers_only(value):
+                raise ValueError(f"scenario file {path}: {key!r} must hold numbers (lists of "
+                                 f"[x, y] pairs), got {json.dumps(value)[:80]}")
             try:
                 value = np.asarray(value, float)
-            except (TypeError, ValueError):
-                raise ValueError(f"scenario file {path}: {key!r} must hold numbers, got {value!r}") from None
+            except (TypeError, ValueError, OverflowError):
+                raise ValueError(f"scenario file {path}: {key!r} must hold numbers, got "
+                                 f"{json.dumps(value)[:80]}") from None
         kwargs[key] = value
     try:
         return Scenario(**kwargs)
-    except ValueError as e:
+    except (ValueError, TypeError) as e:
         raise ValueError(f"scenario file {path}: {e}") from None
+
+
+def _numbers_only(x, depth: int = 0) -> bool:
+    """x is a number (not a bool, not null) or a list (at most 3 deep) of such."""
+    if isinstance(x, bool) or x is None:
+        return False
+    if isinstance(x, (int, float)):
+        return True
+    return isinstance(x, list) and depth < 3 and all(_numbers_only(v, depth + 1) for v in x)
 
 
 def random_positions(rng: np.random.Generator, B: int, n: int, half_width: float = 2.5,

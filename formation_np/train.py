@@ -73,6 +73,8 @@ STRICT_TOL, STRICT_PAIR = 0.05, 0.45
 #: ``--save-replay auto`` saves the replay buffer in resume.npz when its capacity fits this, bytes
 REPLAY_AUTO_BYTES = 256 << 20
 EPISODE_COLUMNS = ["episode", "transitions", "reward", "collided"]
+#: quality metrics of :func:`formation_np.evaluate.metrics` recorded for the random starts
+RANDOM_QUALITY = ("steady_speed_rms", "action_sign_flip_rate", "path_length_ratio")
 
 
 @dataclass
@@ -181,7 +183,7 @@ def eval_columns(cfg: TrainConfig) -> list:
     """The columns of ``evals.csv``: the keys of :func:`evaluate_agent`, then the loop's."""
     cols = ["paper_final_error_max", "paper_min_pair", "paper_success", "paper_strict"]
     if cfg.eval_random_starts:
-        cols += ["random_success", "random_final_error_mean"]
+        cols += ["random_success", "random_final_error_mean"] + [f"random_{k}" for k in RANDOM_QUALITY]
     return cols + ["transitions", "updates", "seconds", "approx_error", "critic_loss"]
 
 
@@ -200,6 +202,8 @@ def evaluate_agent(agent: MADDPG, scenario: Scenario, cfg: TrainConfig, n_random
         rnd = metrics(rollout(agent.policy, scenario, env_cfg, steps, p, th))
         out["random_success"] = rnd["success_rate"]
         out["random_final_error_mean"] = rnd["final_error_mean"]
+        for k in RANDOM_QUALITY:                # does it come to rest, chatter, detour?
+            out[f"random_{k}"] = rnd[k]
     return out
 
 
