@@ -17,13 +17,23 @@ so they run unchanged on the point and the unicycle model, through the same eval
   half-planes and the speed disc; the acceleration steers its velocity state there in one step.
   Known limit: in an *exactly* symmetric head-on swap both robots can stop apart and stay there
   (ORCA's symmetric deadlock); the slightest asymmetry, even float rounding, resolves it.
+
+Velocity feed-forward. A law that only sees the error e_i lags a moving target: ORCA by
+|v_d| / k_p, PD by k_d |v_d| / k_p, where v_d is the velocity of the robot's desired point. Both
+take an optional ``feedforward`` v_d (in the frame of the robot's reference estimate, like the
+observation): ORCA then prefers ``v_pref = k_p e_i + v_d`` and PD applies
+``a_i = k_p e_i + k_d (v_d - q_i) + repulsion``, and both track without lag.
+:class:`ReferenceFeedForward` computes v_d for a scenario whose reference moves at a constant
+velocity (``Scenario.reference_velocity``).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from formation_np.config import EnvConfig
+from formation_np.consensus import rotate
 from formation_np.env import observation_slices
+from formation_np.scenario import Scenario
 
 
 def _split(obs: np.ndarray, robot: str):
@@ -37,11 +47,75 @@ def _split(obs: np.ndarray, robot: str):
     return q, err, rel_p, rel_v, vel
 
 
+def desired_point_velocity(offsets: np.ndarray, reference_velocity, theta_c: float,
+                           dt: float) -> np.ndarray:
+    """Velocity (N, 2) m/s of every robot's desired point of Eq. (15) over the next step, in the
+    frame of a reference estimate at angle ``theta_c`` (rad) that moves like the reference.
+
+    The reference [x_c, y_c, theta_c] moves at reference_velocity = (v_x, v_y, omega) (world
+    frame; m/s, m/s, rad/s), so p^d_i = c + R(theta_c) f_i moves in one step by
+    dt v_xy + R(theta_c) (R(omega dt) - I) f_i; in the estimate's frame (rotated by -theta_c)
+    that is  v_d,i = R(-theta_c) v_xy + (R(omega dt) - I) f_i / dt  =  R(-theta_c) v_xy +
+    omega J f_i + O(omega^2 dt), with J the 90-degree turn. Exact per step, as the environment
+    advances the estimates by dt times the reference velocity."""
+    offsets = np.asarray(offsets, float)
+    vx, vy, omega = (float(v) for v in np.asarray(reference_velocity, float))
+    v_xy = rotate(np.array([vx, vy]), -theta_c)                         # (2,)
+    turn = (rotate(offsets, omega * dt) - offsets) / dt                  # (N, 2)
+    return v_xy + turn
+
+
+class ReferenceFeedForward:
+    """The desired points' velocities v_d (B, N, 2) for the baselines' ``feedforward``, when the
+    scenario's reference moves at its constant ``reference_velocity``.
+
+    Valid while every robot's estimate equals the reference (``EnvConfig.initial_estimate =
+    "reference"``, the default): then the frame angle of every robot at step t is
+    theta_c(t) = theta_c0 + omega t dt. The observation does not carry theta_c, so this object
+    counts its calls: one call per control step, starting at step 0. It is therefore *stateful*:
+    use one instance per rollout, or call :meth:`reset` before the next one."""
+
+    def __init__(self, scenario: Scenario, dt: float):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a time step > 0 s, got {dt!r}")
+        self.offsets = np.asarray(scenario.offsets, float)
+        self.theta0 = float(scenario.reference[2])
+        self.velocity = np.asarray(scenario.reference_velocity, float)
+        self.dt = float(dt)
+        self.t = 0
+
+    def reset(self) -> None:
+        """Back to step 0 (a new rollout)."""
+        self.t = 0
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        theta = self.theta0 + self.velocity[2] * self.t * self.dt
+        self.t += 1
+        v = desired_point_velocity(self.offsets, self.velocity, theta, self.dt)
+        return np.broadcast_to(v, obs.shape[:2] + (2,))
+
+
+def _feedforward(feedforward, obs: np.ndarray) -> np.ndarray:
+    """v_d (B, N, 2) from ``feedforward``: None (zero), an array broadcasting to (B, N, 2), or a
+    callable ``obs -> (B, N, 2)`` called once per control step."""
+    shape = obs.shape[:2] + (2,)
+    if feedforward is None:
+        return np.zeros(shape)
+    v = feedforward(obs) if callable(feedforward) else feedforward
+    try:
+        return np.broadcast_to(np.asarray(v, float), shape)
+    except ValueError:
+        raise ValueError(f"feedforward must broadcast to (B, N, 2) = {shape}, "
+                         f"got shape {np.shape(v)}") from None
+
+
 def pd_potential(config: EnvConfig, kp: float = 1.0, kd: float = 1.6, k_rep: float = 0.6,
-                 d0: float = 1.0):
+                 d0: float = 1.0, feedforward=None):
     """PD towards the consensus-estimated formation position plus potential-field repulsion.
 
-    Gains: kp (1/s^2), kd (1/s), k_rep (m^3/s^2), influence distance d0 (m). Returns a policy
+    Gains: kp (1/s^2), kd (1/s), k_rep (m^3/s^2), influence distance d0 (m). ``feedforward``:
+    the desired point's velocity v_d (m/s, estimate frame; see :func:`_feedforward` for the
+    forms), giving a = kp e + kd (v_d - q) + repulsion; None: v_d = 0. Returns a policy
     ``obs (B, N, O) -> action (B, N, 2)``."""
     if config.observation != "neighbours":
         raise ValueError("the baselines read the 'neighbours' observation")
@@ -50,7 +124,7 @@ def pd_potential(config: EnvConfig, kp: float = 1.0, kd: float = 1.6, k_rep: flo
         q, err, rel_p, _, _ = _split(obs, config.robot)
         d = np.linalg.norm(rel_p, axis=-1, keepdims=True)                 # (B, N, N-1, 1)
         push = np.where(d < d0, k_rep * (1.0 / d - 1.0 / d0) / d ** 2, 0.0) * (-rel_p / d)
-        a = kp * err - kd * q + push.sum(2)
+        a = kp * err + kd * (_feedforward(feedforward, obs) - q) + push.sum(2)
         return np.clip(a / config.a_max, -1.0, 1.0)
 
     return policy
@@ -101,11 +175,13 @@ def _closest_feasible(v_pref: np.ndarray, point: np.ndarray, direction: np.ndarr
 
 
 def orca(config: EnvConfig, v_max: float = 1.0, kp: float = 1.0, radius: float = 0.65,
-         horizon: float = 2.0):
+         horizon: float = 2.0, feedforward=None):
     """Reciprocal velocity obstacles towards the consensus-estimated formation positions.
 
     radius: combined radius that pairs keep (m), a little above the safe distance of (16);
-    horizon: time over which a velocity must be collision-free (s). Returns a policy."""
+    horizon: time over which a velocity must be collision-free (s); ``feedforward``: the desired
+    point's velocity v_d (m/s, estimate frame), giving v_pref = kp e + v_d (None: v_d = 0).
+    Returns a policy."""
     if config.observation != "neighbours":
         raise ValueError("the baselines read the 'neighbours' observation")
     dt, R = config.dt, radius
@@ -113,7 +189,7 @@ def orca(config: EnvConfig, v_max: float = 1.0, kp: float = 1.0, radius: float =
     def policy(obs):
         q, err, rel_p, rel_v, vel = _split(obs, config.robot)
         B, N = obs.shape[:2]
-        v_pref = kp * err
+        v_pref = kp * err + _feedforward(feedforward, obs)
         v_pref = v_pref * np.minimum(1.0, v_max / np.maximum(np.linalg.norm(v_pref, axis=-1, keepdims=True), 1e-12))
         p = rel_p                                            # other minus me
         v = -rel_v                                           # me minus other

@@ -57,3 +57,47 @@ def test_closest_feasible_is_feasible_and_optimal(seed, K):
 def test_baselines_need_neighbours_observation():
     with pytest.raises(ValueError, match="neighbours"):
         orca(EnvConfig(observation="paper"))
+
+
+def _far_apart_moving(vel):
+    """Two robots 4 m apart that start on their targets while the reference moves at ``vel``:
+    nobody is ever in anybody's way, so only the tracking law shows."""
+    return Scenario(initial_positions=[[0.0, 2.0], [0.0, -2.0]], offsets=[[0.0, 2.0], [0.0, -2.0]],
+                    reference_velocity=vel)
+
+
+@pytest.mark.parametrize("robot", ["point", "unicycle"])
+@pytest.mark.parametrize("vel", [(0.1, 0.0, 0.0), (0.1, 0.05, 0.02)])
+def test_feedforward_removes_the_tracking_lag(robot, vel):
+    """Without feed-forward ORCA settles where kp e = v_d (a lag |v_d| / kp, here 0.1-0.16 m,
+    at or above the 0.1 m success tolerance) and PD where kp e = kd v_d; with the desired
+    point's velocity fed forward both end far inside the tolerance."""
+    from formation_np.baselines import ReferenceFeedForward, desired_point_velocity
+    sc = _far_apart_moving(vel)
+    cfg = EnvConfig(robot=robot, random_headings=False)
+    steps = 200                                                   # 40 s
+    theta_end = sc.reference[2] + vel[2] * steps * cfg.dt
+    v_d = np.linalg.norm(desired_point_velocity(sc.offsets, vel, theta_end, cfg.dt), axis=1)  # (N,)
+    for make, lag in ((orca, v_d / 1.0), (pd_potential, 1.6 * v_d / 1.0)):
+        ro = rollout(make(cfg), sc, cfg, steps)
+        final = np.linalg.norm(ro.p[-1, 0] - ro.desired[-1, 0], axis=-1)
+        np.testing.assert_allclose(final, lag, rtol=0.15, err_msg=make.__name__)
+        m = metrics(rollout(make(cfg, feedforward=ReferenceFeedForward(sc, cfg.dt)), sc, cfg, steps))
+        assert m["final_error_max"] < 0.01, (make.__name__, m)
+        assert m["min_pair_distance"] > 3.5
+
+
+def test_feedforward_checks_its_shape_and_counts_steps():
+    from formation_np.baselines import ReferenceFeedForward
+    cfg = EnvConfig(robot="point", random_headings=False)
+    obs = np.zeros((3, 2, 8))                     # point robots, N = 2: O = 8
+    with pytest.raises(ValueError, match="feedforward"):
+        orca(cfg, feedforward=np.zeros(3))(obs)
+    ff = ReferenceFeedForward(_far_apart_moving((0.0, 0.0, 0.5)), cfg.dt)
+    first = ff(obs).copy()
+    ff(obs)
+    assert ff.t == 2
+    ff.reset()
+    np.testing.assert_array_equal(ff(obs), first)
+    # a pure turn: robot 0 at f = (0, 2) moves along -x at omega |f| = 1 m/s (first order)
+    np.testing.assert_allclose(first[0, 0], [-1.0, 0.0], atol=0.06)
