@@ -11,8 +11,8 @@ ROOT = Path(__file__).resolve().parent.parent
 CHAPTERS = sorted((ROOT / "chapters").glob("[0-9][0-9]_*.py"))
 
 
-def test_there_are_eleven_chapters():
-    assert [c.name[:2] for c in CHAPTERS] == [f"{k:02d}" for k in range(11)]
+def test_there_are_twelve_chapters():
+    assert [c.name[:2] for c in CHAPTERS] == [f"{k:02d}" for k in range(12)]
 
 
 @pytest.mark.parametrize("chapter", CHAPTERS, ids=lambda p: p.stem)
