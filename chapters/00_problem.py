@@ -86,6 +86,20 @@ assert pair[i, j] < sc.safe_distance    # robots 2 and 4 start *inside* the safe
 # itself, with every open decision and the setting that settles it.
 #
 # ## Exercises
-# 1. Which robot has the longest way to go? Which two paths must cross?
-# 2. Rotate the formation by 45° (`sc.with_reference([0, 0, np.pi / 4])`) and redraw it.
-# 3. Design a 5-robot pentagon as a scenario JSON file (see `formation_np/scenario.py`) and draw it.
+# Hints are below each exercise; solutions are in `chapters/solutions/00_problem.py` (read them
+# after trying). Check an answer with `from formation_np.exercises import check`.
+# 1. Which robot has the longest straight way to its target, and which pairs of straight paths
+#    (start to target) cross or touch? `check("00.1", (robot, {(i, j), ...}))`, robots numbered
+#    from 1.
+#    *Hint:* two segments cross if each one's end points lie on opposite sides of the other's
+#    line (the sign of a 2-D cross product); look closely at robots 1 and 4, and at where robot 2
+#    starts.
+# 2. Turn the formation by 45° (`sc.with_reference([0, 0, np.pi / 4])`), redraw it, and give the
+#    four targets: `check("00.2", targets)` with targets of shape (4, 2).
+#    *Hint:* Eq. (15) with $\theta_c = 45°$, or `consensus.desired_positions`; robot 1's target
+#    $(1.5, 1.5)$ turns to $(0, 2.12)$.
+# 3. Design a 5-robot regular pentagon as a scenario JSON file (format in
+#    `formation_np/scenario.py`), load it with `scenario.load_scenario` and draw it:
+#    `check("00.3", path)`.
+#    *Hint:* offsets $r(\cos(2\pi k/5), \sin(2\pi k/5))$, $k = 0..4$; keep the starts at least
+#    $d_i = 0.6$ m apart.

@@ -146,6 +146,19 @@ assert abs(D - 5.14) < 0.01 and D / 1.0 + 1.0 / 1.0 > 6.0     # at a = 1 m/s^2 a
 # avoiding the others. At 0.2 s every robot has twice the time it needs.
 #
 # ## Exercises
-# 1. Show that explicit Euler's energy grows by a factor $(1 + dt^2)$ a step for the spring.
-# 2. Tune $k_p, k_d$ for the fastest settling without overshoot; what does the speed limit do?
+# Hints below each exercise; solutions in `chapters/solutions/01_double_integrator.py`; check
+# with `from formation_np.exercises import check`.
+# 1. Show that explicit Euler multiplies the spring's energy by $(1 + dt^2)$ every step. What
+#    is the factor at $dt = 0.2$ s? `check("01.1", factor)`.
+#    *Hint:* one explicit step is $[p, q] \leftarrow A[p, q]$ with
+#    $A = \begin{bmatrix}1 & dt\\ -dt & 1\end{bmatrix}$; compute $A^\top A$.
+# 2. For robot 4 alone (from its paper start to its target, $a$ clipped at $\pm a_{max} = 3$
+#    m/s² per axis, speed limit 1 m/s, $dt = 0.2$ s), find gains $k_p, k_d$ that settle fastest
+#    (within 0.1 m, for good) without overshooting by 2 cm or more. What does the speed limit do
+#    to the choice? `check("01.2", (kp, kd))` (it accepts gains within 10 % of the best settling
+#    time; `formation_np.exercises.pd_alone` simulates a grid of gains at once).
+#    *Hint:* start from critical damping $k_d = 2\sqrt{k_p}$ of the linear law; then notice that
+#    most of the way is a cruise at $v_{max}$ whatever the gains.
 # 3. Which of (3)-(5) is the right constraint for a flock that may drift and turn as a whole?
+#    `check("01.3", equation_number)`.
+#    *Hint:* the cell above tells you which map survives which motion.

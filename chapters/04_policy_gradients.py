@@ -121,6 +121,23 @@ assert abs(slope_joint - (-0.2)) < 0.05 and slope_own > 0.4     # the critic of 
 # > `chapters/paper.md`, open decision 8).
 #
 # ## Exercises
-# 1. Remove the exploration noise. Why does the critic's slope at $a = \mu(s)$ become unreliable?
-# 2. Replace the critic by the true $Q(s,a) = -(a - \sin 3s)^2$: how fast does the actor learn now?
-# 3. Write the stochastic gradient (7) for a Gaussian policy with the same task and compare the variance.
+# Hints below each exercise; solutions in `chapters/solutions/04_policy_gradients.py` (its
+# function `train_one_step_task` is this chapter's loop with switches); exercises 1-3 are checked
+# by `tests/test_exercises.py`, which runs the solutions; check 4 with
+# `formation_np.exercises.check`. `tests/test_nn.py::test_actor_gradient_through_critic` checks
+# the two `backward` calls of (8) against finite differences.
+# 1. Remove the exploration noise. Compare the actor's final error with and without it, and say
+#    why the critic's slope at $a = \mu(s)$ becomes unreliable.
+#    *Hint:* without noise, which actions does the critic ever see for a given $s$?
+# 2. Replace the learned critic by the true slope $\partial Q/\partial a = -2(a - \sin 3s)$.
+#    Is the actor faster at first? Better at the end?
+#    *Hint:* compare the errors after 100, 1000 and 3000 updates; think of what limits an Adam
+#    step.
+# 3. Write the stochastic gradient (7) for the Gaussian policy $a \sim \mathcal N(w s, \sigma^2)$
+#    on the same task and compare its per-sample variance with that of (8) at $w = 0.5$,
+#    $\sigma = 0.3$.
+#    *Hint:* $\partial \log\pi/\partial w = (a - ws)\,s/\sigma^2$; (8) is $s \cdot \partial Q/\partial a$.
+# 4. In the two-agent example, let agent 2 play $a_2 \sim \mathcal N(0.9, 0.1^2)$ and refit the
+#    critic of $a_1$ alone on fresh data. What slope does it give at $a_1 = 0.2$?
+#    `check("04.4", slope)`. Why must such a critic be refitted every time agent 2 changes?
+#    *Hint:* the fit is the average of $-(a_1 + a_2 - 1)^2$ over agent 2's actions.

@@ -106,6 +106,23 @@ assert np.allclose(p_free[:, 0], 0.15, atol=0.05) and p_lim[-1, 1] < p_free[-1, 
 # its heading (chapter 08).
 #
 # ## Exercises
+# Hints below each exercise; solutions in `chapters/solutions/06_unicycle.py`; check with
+# `from formation_np.exercises import check`. The test suite answers parts of these too:
+# `tests/test_kinematics.py::test_linearising_map_inverts_jacobian_and_det` (exercise 1) and
+# `::test_integrated_step_error_is_second_order` (exercise 2).
 # 1. Show $\det M = 1/d$ by hand. What happens to the linearisation as $d \to 0$?
-# 2. With `substeps=1` and no limits, how does the tracking error scale with $\Delta t$? (The test suite checks $O(\Delta t^2)$.)
-# 3. How long does the limited robot need to turn around ($\pi$ rad)? Compare with the 12 s episode.
+#    `check("06.1", det)` with `det(theta, d)` a function returning your formula.
+#    *Hint:* expand the 2×2 determinant and use $\cos^2 + \sin^2 = 1$; then look at the row of $w$.
+# 2. With `substeps=1` and no limits, how does the off-axle point's error after one step (against
+#    $p + q\,\Delta t$) scale with $\Delta t$? Give the order $k$ of error $\propto \Delta t^k$:
+#    `check("06.2", k)`.
+#    *Hint:* `formation_np.exercises.one_step_tracking_error(dt)`; fit a line to log error
+#    against log $\Delta t$.
+# 3. A robot at rest faces $+x$ ($\theta = 0$) and is commanded the constant planar velocity
+#    $q = (\cos\varphi, \sin\varphi)$ m/s with $\varphi = 170°$, almost straight back. With the
+#    limits (17), (18) ($v_{max} = 1$ m/s, $w_{max} = 1$ rad/s, $\Delta t = 0.2$ s, 4 substeps, as
+#    in `follow` above), after how many seconds is its heading first within 0.05 rad of
+#    $\varphi$? `check("06.3", seconds)`. Compare with $\varphi / w_{max}$, with the same robot
+#    without limits and with the 12 s episode; then try $\varphi = 180°$ exactly and explain
+#    what you see.
+#    *Hint:* the heading obeys $\dot\theta = w = |q|\sin(\varphi - \theta)/d$ before clipping.

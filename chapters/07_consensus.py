@@ -142,6 +142,21 @@ for init in ("reference", "own"):
 # %% [markdown]
 #
 # ## Exercises
-# 1. Compute the spectrum of $L + G$ for the 4-ring with one leader by hand. Which mode is slowest?
-# 2. Let the reference move at 0.2 m/s with `feedforward=False`: how far do the followers lag?
-# 3. Make the graph switch between two disconnected halves every step. Does consensus still converge?
+# Hints below each exercise; solutions in `chapters/solutions/07_consensus.py`; check with
+# `from formation_np.exercises import check`. `tests/test_consensus.py` checks the spectral rate
+# (`::test_rate_is_tight_for_the_slowest_mode`) and the refusals used above
+# (`::test_unreached_component_and_unstable_step_are_rejected`).
+# 1. Compute the spectrum of $L + G$ for the 4-ring with robot 1 as the leader by hand. Which
+#    mode is slowest, and how fast does it shrink at $\varepsilon = 0.25$?
+#    `check("07.1", eigenvalues)`.
+#    *Hint:* $(0, 1, 0, -1)$ is an eigenvector; the other three live in the symmetric
+#    vectors $(a, b, c, b)$, a 3×3 problem.
+# 2. Let the reference move at 0.2 m/s along $x$ with `feedforward=False`
+#    (`Consensus.build(..., feedforward=False)`, `step(est, ref, ref_velocity, dt)` with
+#    $dt = 0.2$ s): how far does each robot's estimate lag behind at steady state?
+#    `check("07.2", lags)` (estimate minus reference, shape (4,), m).
+#    *Hint:* at steady state $e = (I - \varepsilon(L+G))e - v\,dt\,\mathbf 1$.
+# 3. Make the graph switch every step between the halves {1-2, 3-4} and {2-3, 4-1} (the
+#    `links` argument of `Consensus.step`). Does consensus with the leader still converge?
+#    `check("07.3", True or False)`.
+#    *Hint:* neither half connects everyone to the leader; their union does.

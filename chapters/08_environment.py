@@ -140,6 +140,20 @@ print(book.save(fig, "08_random_start.png"))
 
 # %% [markdown]
 # ## Exercises
-# 1. Write the reward of robot 1 at the paper's start by hand and check it against `env.step`.
-# 2. Change `collision_rule` to `"radius"` (0.4 m): is the task easier or harder to learn? Why?
-# 3. Write a scenario file for a line of 3 robots that must swap ends, and step it with random actions.
+# Hints below each exercise; solutions in `chapters/solutions/08_environment.py`; check with
+# `from formation_np.exercises import check`. The test suite answers related questions:
+# `tests/test_env.py::test_reward_on_hand_worked_case` and
+# `::test_head_on_approach_triggers_collision_and_ends_episode`.
+# 1. Write the rewards of robots 2 and 3 after one zero-action step from the paper's start by
+#    hand, and check them against `env.step`: `check("08.1", (r2, r3))`. Why does robot 2 not
+#    get −10, although its nearest neighbour is only 0.49 m away?
+#    *Hint:* the worked example above does robot 1; read the deepening rule.
+# 2. Drive the chapter-01 PD controller from the paper's start under each `collision_rule`.
+#    At which step does each rule end the episode by a collision (None if it survives 60
+#    steps)? `check("08.2", {"literal": k, "deepening": k, "radius": k})`. Which rule would be
+#    easiest to learn under, and what would the learned robots then be allowed to do?
+#    *Hint:* the PD action is `clip((obs[..., 2:4] - 1.6 * obs[..., 0:2]) / a_max, -1, 1)`;
+#    stop at the first step whose `terminal` has a True.
+# 3. Write a scenario file for a line of 3 robots whose two end robots must swap places (the
+#    middle one stays), and step it with random actions: `check("08.3", path)`.
+#    *Hint:* a target is an offset from the reference at the origin, Eq. (15).

@@ -197,6 +197,24 @@ else:
 # > evaluations (`best.npz`), not the last weights.
 #
 # ## Exercises
-# 1. Train the `paper` preset for 300k transitions. Does Table I learn? How far does it get?
-# 2. Train with `--set gamma=0.95`. Where do the robots stop, and why?
-# 3. Evaluate the shipped policy on 300 random starts (`python -m formation_np.evaluate --scenario random --episodes 300 --json`). What do the failures have in common?
+# Hints below each exercise; solutions in `chapters/solutions/09_training_results.py`; check
+# with `from formation_np.exercises import check`; exercise 3 is checked by
+# `tests/test_exercises.py`. `tests/test_shipped.py` checks the shipped policy's numbers quoted
+# in this chapter.
+# 1. From the shipped `formation_np/weights/unicycle_evals.csv`: after how many transitions did
+#    the paper's start first pass the strict criterion, and what fraction of the *later*
+#    evaluations still passed? `check("09.1", (transitions, fraction))`. What does that say about
+#    keeping the last weights? (Going further, a few minutes of CPU: train the `paper` preset,
+#    `python -m formation_np.train --preset paper`, and compare its curve with Fig. 2.)
+#    *Hint:* the column `paper_strict` is 1.0 when it passed; "later" means after the first pass.
+# 2. For a reward that stays constant, what fraction of the critic target $y = c\,r + \gamma Q'$
+#    is the bootstrap term $\gamma Q'$, at $\gamma = 0.001$ and at $\gamma = 0.95$?
+#    `check("09.2", (share_0001, share_095))`. (Going further: train with
+#    `--set gamma=0.95`; where do the robots stop, and why? `chapters/paper.md`, open
+#    decision 3, says what this project measured.)
+#    *Hint:* the fixed point of $Q = c\,r + \gamma Q$.
+# 3. Evaluate the shipped policy on 300 random starts
+#    (`python -m formation_np.evaluate --scenario random --episodes 300 --json`, or `rollout` as
+#    above). Sort the failures into collisions (a pair below 0.4 m) and robots that stopped
+#    short (more than 0.1 m off at the end). Which kind dominates?
+#    *Hint:* `formation_np.env.pair_distances(ro.p)` and `ro.desired[-1]`.

@@ -107,6 +107,19 @@ print(book.save(plots.trajectories(ro, title="ORCA, exactly head on"), "10_deadl
 # > not reciprocal.
 #
 # ## Exercises
-# 1. Break ORCA's symmetry deadlock with a small bias (e.g. always prefer passing on the right).
-# 2. Make one robot non-cooperative (it ignores the others). Which controller copes best?
-# 3. Train a policy with sensing noise in its observations (add it in `FormationEnv.observe`). Does robustness improve?
+# Hints below each exercise; solutions in `chapters/solutions/10_beyond_the_paper.py`, checked by
+# `tests/test_exercises.py` (which runs them). `tests/test_baselines.py` checks both classical
+# controllers (`::test_orca_keeps_head_on_pair_apart`: ORCA keeps a head-on pair apart).
+# 1. Break ORCA's symmetry deadlock with a small bias (e.g. every robot prefers passing on the
+#    right) and show that the exact head-on swap above then ends in formation.
+#    *Hint:* wrap the policy: turn the error $e_i$ in the observation a little clockwise
+#    before ORCA reads it (`observation_slices` gives its place).
+# 2. Make robot 1 non-cooperative: it drives by the chapter-01 PD law and ignores the others,
+#    while robots 2-4 run each controller. Which controller copes best on the same random
+#    starts?
+#    *Hint:* a policy is any function `obs (B, N, O) -> action (B, N, 2)`: call the
+#    controller, then overwrite column 0 of its action.
+# 3. Add *actuation* noise instead of sensing noise (`with_noise(..., act=sigma)`, sigma in
+#    units of $a_{max}$) at sigma = 0, 0.1, 0.3. Which controller degrades most, and why might
+#    it?
+#    *Hint:* reuse the noise cell above with `act=` in place of the sensing argument.
