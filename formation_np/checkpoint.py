@@ -38,6 +38,8 @@ FORMAT_VERSION = 1
 MAX_META_BYTES = 1 << 20
 #: largest sum of the declared sizes of the arrays read from one checkpoint, bytes
 MAX_TOTAL_BYTES = 16 << 30
+#: a member above BOMB_BYTES that inflates more than BOMB_RATIO times is refused as a zip bomb
+BOMB_BYTES, BOMB_RATIO = 64 << 20, 100
 NETWORKS = ("actors", "critics", "approx")
 _LEARNER_KINDS = {"params": "f", "target": "f", "adam.m": "f", "adam.v": "f", "adam.t": "i"}
 
@@ -149,11 +151,14 @@ def _text(z: zipfile.ZipFile, members: dict, name: str, path) -> str:
 def _check_meta(meta, path) -> None:
     if not isinstance(meta, dict):
         raise ValueError(f"checkpoint {path}: meta_json must be a JSON object")
-    for key, low in (("n_agents", 2), ("obs_dim", 1), ("transitions", 0), ("episodes", 0), ("seed", 0)):
+    from formation_np.scenario import MAX_ROBOTS
+    for key, low, high in (("n_agents", 2, MAX_ROBOTS), ("obs_dim", 1, 16 * MAX_ROBOTS),
+                           ("transitions", 0, None), ("episodes", 0, None), ("seed", 0, None)):
         if key in meta:
             v = meta[key]
-            if not isinstance(v, int) or isinstance(v, bool) or v < low:
-                raise ValueError(f"checkpoint {path}: meta {key!r} must be an integer >= {low}, got {v!r}")
+            if not isinstance(v, int) or isinstance(v, bool) or v < low or (high and v > high):
+                raise ValueError(f"checkpoint {path}: meta {key!r} must be an integer in "
+                                 f"[{low}, {high or 'inf'}], got {v!r}"[:300])
     for key in ("rng_state", "best", "eval"):
         if key in meta and meta[key] is not None and not isinstance(meta[key], dict):
             raise ValueError(f"checkpoint {path}: meta {key!r} must be a JSON object")
@@ -232,6 +237,10 @@ def _load(z: zipfile.ZipFile, path: Path, extra: dict):
         if nbytes > info.file_size or total > MAX_TOTAL_BYTES:
             raise ValueError(f"checkpoint {path}: array {name!r} declares {nbytes} bytes "
                              f"({'more than its member holds' if nbytes > info.file_size else 'beyond the bound of ' + str(MAX_TOTAL_BYTES)})")
+        if info.file_size > BOMB_BYTES and info.file_size > BOMB_RATIO * info.compress_size:
+            raise ValueError(f"checkpoint {path}: member {name!r} would inflate {info.file_size} "
+                             f"bytes from {info.compress_size} (a zip bomb; trained weights and "
+                             f"replays compress by far less than {BOMB_RATIO}x)")
         if info.file_size > nbytes + 65536:             # the .npy header is a few hundred bytes
             raise ValueError(f"checkpoint {path}: member {name!r} declares {info.file_size} bytes "
                              f"for an array of {nbytes}")

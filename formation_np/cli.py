@@ -72,6 +72,18 @@ def guard(prog: str, body, *args, **kwargs) -> int:
         return fail(prog, "input nested too deeply")
 
 
+def one_line_errors(prog: str):
+    """Decorator for a CLI's ``main(argv)``: run it through :func:`guard`."""
+    import functools
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            return guard(prog, fn, *args, **kwargs)
+        return wrapper
+    return deco
+
+
 # ---- argparse types ---------------------------------------------------------------------------
 def positive_int(text: str) -> int:
     """An integer >= 1 written as digits (``1.5``, ``true`` and ``1e3`` are refused)."""

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_np import cli
 from formation_np.config import EnvConfig
 from formation_np.env import FormationEnv, pair_distances
 from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions
@@ -206,7 +207,7 @@ def random_starts(rng: np.random.Generator, k: int, scenario: Scenario, config: 
 def print_report(d: dict, as_json: bool) -> None:
     """One JSON object, or one 'key: value' line per entry (the CLIs' two output forms)."""
     if as_json:
-        print(json.dumps(d))
+        print(cli.dumps(d))           # strict JSON: NaN and infinities are written as null
     else:
         width = max(map(len, d)) + 2
         for key, v in d.items():
@@ -237,8 +238,9 @@ def load_policy(path):
     return agent.policy, cfg, meta
 
 
+@cli.one_line_errors("python -m formation_np.evaluate")     # bad input: one line, exit 2
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m formation_np.evaluate", description=__doc__,
+    ap = cli.ArgumentParser(prog="python -m formation_np.evaluate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", help="checkpoint .npz (overrides --policy)")
     ap.add_argument("--policy", default=None,
@@ -247,13 +249,13 @@ def main(argv=None) -> int:
                     help="paper | random | hard (the families of formation_np.hard_starts) | a scenario JSON file")
     ap.add_argument("--robot", default=None, choices=["unicycle", "point"],
                     help="the robot model (default: the one the policy was trained on)")
-    ap.add_argument("--sense-noise", type=float, default=0.0, metavar="SIGMA",
+    ap.add_argument("--sense-noise", type=cli.finite_float, default=0.0, metavar="SIGMA",
                     help="Gaussian noise (m) on every position a robot observes (default 0)")
-    ap.add_argument("--episodes", type=int, default=None,
+    ap.add_argument("--episodes", type=cli.positive_int, default=None,
                     help="rollouts (default: 1 for the paper start, 100 for random starts)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the random starts")
-    ap.add_argument("--steps", type=int, default=None, help="steps a rollout (default: 40 s)")
-    ap.add_argument("--shift", type=float, nargs=3, metavar=("X", "Y", "THETA"), default=None,
+    ap.add_argument("--seed", type=cli.nonnegative_int, default=0, help="seed of the random starts")
+    ap.add_argument("--steps", type=cli.positive_int, default=None, help="steps a rollout (default: 40 s)")
+    ap.add_argument("--shift", type=cli.finite_float, nargs=3, metavar=("X", "Y", "THETA"), default=None,
                     help="move and turn the formation's reference to [x_c, y_c, theta_c]")
     ap.add_argument("--controller", default="learned", choices=["learned", "pd_potential", "orca"],
                     help="the learned policy (default) or a classical baseline (formation_np.baselines)")
@@ -277,6 +279,10 @@ def main(argv=None) -> int:
         steps = args.steps if args.steps is not None else int(round(EVAL_SECONDS / env_cfg.dt))
         if steps < 1:
             raise ValueError("--steps must be >= 1")
+        cli.check_rollout_budget(args.episodes or (1 if args.scenario == "paper" else 100), steps,
+                                 scenario.n_agents)                                 # before allocating
+        if args.shift is not None and max(map(abs, args.shift)) > 1e4:
+            raise ValueError(f"--shift must lie within +-1e4 (m, m, rad), got {args.shift}")
         env_probe = FormationEnv(scenario, env_cfg)
         if env_probe.obs_dim != meta["obs_dim"]:
             raise ValueError(f"the policy observes {meta['obs_dim']} numbers, the {args.robot} "
