@@ -13,16 +13,28 @@ def test_adam_matches_algorithm_1_on_hand_chosen_numbers():
     lr, b1, b2, eps = 0.01, 0.9, 0.999, 1e-8
     opt = Adam(theta, lr, (b1, b2), eps)
     ref, m, v = theta.copy(), np.zeros(3), np.zeros(3)
+    seen = []
     for t, g in enumerate(grads, start=1):
         opt.step(g)
+        seen.append(theta.copy())
         m = b1 * m + (1 - b1) * g
         v = b2 * v + (1 - b2) * g * g
         ref = ref - lr * (m / (1 - b1 ** t)) / (np.sqrt(v / (1 - b2 ** t)) + eps)
         np.testing.assert_allclose(theta, ref, rtol=1e-14, atol=1e-15)
         np.testing.assert_allclose(opt.m, m, rtol=1e-14)       # the moments of Algorithm 1
         np.testing.assert_allclose(opt.v, v, rtol=1e-14)
-    # a number worked by hand: step 1 of the first coordinate is exactly -lr * sign(g) up to eps
     assert opt.t == 3
+    # numbers worked by hand. Step 1: m^ = g and v^ = g^2, so each coordinate moves by
+    # -lr g / (|g| + eps) = -lr sign(g) (1 - eps / |g|): 1 - 0.01 (1 - 1e-7) = 0.990000001,
+    # -2 + 0.01 (1 - 5e-8) = -1.9900000005, 0.5 - 0.01 (1 - 1e-8 / 3) = 0.49000000003333
+    np.testing.assert_allclose(seen[0], [0.990000001, -1.9900000005, 0.4900000000333333],
+                               rtol=0, atol=1e-15)
+    # Step 2 of the second coordinate has g = 0, yet it moves on by its momentum: with
+    # g_1 = -0.2, m^ = b1 (1 - b1) g_1 / (1 - b1^2) = b1 g_1 / (1 + b1) = -0.18 / 1.9 and
+    # v^ = b2 g_1^2 / (1 + b2) = 0.04 * 0.999 / 1.999, so it moves by
+    # -lr m^ / (sqrt(v^) + eps) = +0.0067005821 (= 0.01 (0.9 / 1.9) / sqrt(0.999 / 1.999), eps aside)
+    assert seen[1][1] - seen[0][1] == pytest.approx(0.0067005821, abs=1e-10)
+    assert seen[1][1] == pytest.approx(-1.9832994184, abs=1e-10)
 
 
 @given(st.lists(st.floats(-1e3, 1e3).filter(lambda g: abs(g) > 1e-3), min_size=1, max_size=8),

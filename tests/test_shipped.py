@@ -2,7 +2,9 @@
 import numpy as np
 import pytest
 
-from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
+from formation_np.env import pair_distances
+from formation_np.evaluate import (MIN_PAIR, SUCCESS_TOL, load_policy, metrics, random_starts, rollout,
+                                   shipped_checkpoint)
 from formation_np.scenario import paper_scenario
 
 ROBOTS = ["unicycle", "point"]
@@ -41,10 +43,29 @@ def test_shifted_and_rotated_reference(shipped, shift):
     assert m["final_error_max"] <= 0.05 and m["min_pair_distance"] >= 0.45, m
 
 
+#: every success counted below must clear both criteria by this much (m): the verdict ">= 95 %"
+#: must not hang on a rollout at the edge. Measured when this was written (seed-0 starts):
+#: point 95 successes, the closest one's smallest pair distance 0.4026 m (2.6 mm clear), its
+#: final errors <= 0.018 m; observation noise of 1e-4 (1e-6) moves the rollouts' pair minima by
+#: at most 0.65 mm (0.02 mm) and keeps 95. Unicycle 96 successes, all clear by >= 65 mm (errors
+#: <= 0.034 m, pairs >= 0.49 m), but the unicycle's rollouts are chaotic: the same 1e-6 noise
+#: turns one success into a failure and one failure into a success (still 96), 1e-4 gives 99.
+#: So the unicycle passes by one rollout, the point by none: both exactly as measured.
+MARGIN = 0.002
+
+
 def test_random_starts_success(shipped):
-    """(c) success (all within 0.1 m at 40 s, no pair below 0.4 m) on >= 95% of 100 random starts."""
+    """(c) success (all within SUCCESS_TOL = 0.1 m at 40 s, no pair ever below MIN_PAIR = 0.4 m)
+    on >= 95 % of 100 random starts, and >= 95 of them clear both criteria by MARGIN."""
     policy, cfg = shipped
     sc = paper_scenario()
     p, th = random_starts(np.random.default_rng(0), 100, sc, cfg.env)
-    m = metrics(rollout(policy, sc, cfg.env, STEPS, p, th))
+    ro = rollout(policy, sc, cfg.env, STEPS, p, th)
+    m = metrics(ro)
+    final = np.linalg.norm(ro.p[-1] - ro.desired[-1], axis=-1).max(-1)     # (100,) worst robot, m
+    pair = pair_distances(ro.p).min(axis=(0, 2, 3))                       # (100,) closest pair, m
+    success = (final <= SUCCESS_TOL) & (pair >= MIN_PAIR)
+    assert success.mean() == m["success_rate"]                  # the criterion as metrics() counts it
     assert m["success_rate"] >= 0.95, m
+    clear = (final <= SUCCESS_TOL - MARGIN) & (pair >= MIN_PAIR + MARGIN)
+    assert clear.sum() >= 95, (success.sum(), np.sort(pair[success])[:3], np.sort(final[success])[-3:])
