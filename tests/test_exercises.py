@@ -1,0 +1,117 @@
+"""The chapters' exercises: every solution in chapters/solutions/ runs and its answer passes the
+check function the student calls (formation_np.exercises.check), and each check rejects a wrong
+answer. Exercises answered by an experiment are checked on what the experiment must show."""
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation_np.exercises import check, exercises
+
+SOLUTIONS = Path(__file__).resolve().parent.parent / "chapters" / "solutions"
+
+
+def solution(chapter: str):
+    """Import chapters/solutions/<chapter>_*.py (its name starts with a digit, so by path)."""
+    (path,) = SOLUTIONS.glob(f"{chapter}_*.py")
+    spec = importlib.util.spec_from_file_location(f"solution_{chapter}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_chapter_with_exercises_has_a_solution_file():
+    chapters = sorted(p.name for p in (SOLUTIONS.parent).glob("[0-9][0-9]_*.py"))
+    solved = {p.name[:2] for p in SOLUTIONS.glob("[0-9][0-9]_*.py")}
+    ours = {"00", "01", "04", "06", "07", "08", "09", "10"}
+    assert ours <= solved, f"missing solutions for {sorted(ours - solved)} of {chapters}"
+
+
+# (exercise id, how to get the solution's answer, a wrong answer)
+CASES = [
+    ("00.1", lambda s, tmp: s["00"].exercise_1(), (1, {(1, 3)})),
+    ("00.2", lambda s, tmp: s["00"].exercise_2()[0], np.array([[1.5, 1.5], [-1.5, 1.5], [1.5, -1.5], [-1.5, -1.5]])),
+    ("00.3", lambda s, tmp: s["00"].exercise_3(tmp), None),
+    ("01.1", lambda s, tmp: s["01"].exercise_1(), 1.2),
+    ("01.2", lambda s, tmp: s["01"].exercise_2(), (1.0, 0.2)),      # underdamped: overshoots
+    ("01.3", lambda s, tmp: s["01"].exercise_3(), 4),
+    ("04.4", lambda s, tmp: s["04"].exercise_4(), 0.6),             # the stale slope
+    ("06.1", lambda s, tmp: s["06"].exercise_1(), lambda theta, d: d),
+    ("06.2", lambda s, tmp: s["06"].exercise_2(), 1.0),
+    ("06.3", lambda s, tmp: s["06"].exercise_3()[0], 1.0),          # the time without the limits
+    ("07.1", lambda s, tmp: s["07"].exercise_1()[0], np.array([0.0, 2.0, 2.0, 4.0])),   # the ring alone
+    ("07.2", lambda s, tmp: s["07"].exercise_2(), np.zeros(4)),
+    ("07.3", lambda s, tmp: s["07"].exercise_3()[0], False),
+    ("08.1", lambda s, tmp: s["08"].exercise_1(), np.array([-3.58, -10.0])),
+    ("08.2", lambda s, tmp: s["08"].exercise_2(), {"literal": 1, "deepening": None, "radius": None}),
+    ("08.3", lambda s, tmp: s["08"].exercise_3(tmp), None),
+    ("09.1", lambda s, tmp: s["09"].exercise_1(), (10016, 1.0)),
+    ("09.2", lambda s, tmp: s["09"].exercise_2(), (0.001, 0.5)),
+]
+
+
+@pytest.fixture(scope="module")
+def sols():
+    return {k: solution(k) for k in ("00", "01", "04", "06", "07", "08", "09", "10")}
+
+
+def test_every_check_function_has_a_case():
+    assert sorted(c[0] for c in CASES) == exercises()
+
+
+@pytest.mark.parametrize("exercise, answer, wrong", CASES, ids=[c[0] for c in CASES])
+def test_solution_passes_its_check_and_a_wrong_answer_fails(exercise, answer, wrong, sols, tmp_path):
+    assert check(exercise, answer(sols, tmp_path), verbose=False)
+    if wrong is not None:
+        assert not check(exercise, wrong, verbose=False)
+
+
+def test_scenario_checks_reject_a_wrong_file(tmp_path):
+    square = tmp_path / "square.json"
+    square.write_text('{"initial_positions": [[-2, -2], [2, -2], [2, 2], [-2, 2], [0, 0]],'
+                      ' "offsets": [[1, 0], [0, 1], [-1, 0], [0, -1], [0.5, 0.5]]}')
+    assert not check("00.3", square, verbose=False)
+    line = tmp_path / "line.json"
+    line.write_text('{"initial_positions": [[-2, 0], [0, 0], [2, 0]], "offsets": [[-2, 0], [0, 0], [2, 0]]}')
+    assert not check("08.3", line, verbose=False)           # nobody swaps
+
+
+def test_check_names_the_known_exercises():
+    with pytest.raises(ValueError, match="exercise must be one of"):
+        check("99.9", 0)
+    with pytest.raises(ValueError, match="shape"):
+        check("07.1", [1.0, 2.0])
+
+
+def test_04_noise_and_the_true_slope(sols):
+    s = sols["04"]
+    with_noise, without = s.exercise_1(updates=2000)
+    assert with_noise < without                              # a noiseless critic's slope misleads
+    true_critic, learned = s.exercise_2(updates=2000)
+    assert true_critic < learned                             # no critic error floor
+    m7, v7, m8, v8 = s.exercise_3()
+    assert v7 > 5 * v8 and abs(m7 - m8) < 0.1                # same direction, far noisier
+
+
+def test_09_failures_are_collisions_or_stops(sols):
+    m, kinds = sols["09"].exercise_3(k=30)
+    fails = kinds["collision"] + kinds["stopped short"]
+    assert fails == round((1 - m["success_rate"]) * 30)
+
+
+def test_10_keep_right_breaks_the_deadlock(sols):
+    plain, biased = sols["10"].exercise_1()
+    assert plain > 1.0 and biased < 0.1
+
+
+def test_10_selfish_robot_and_actuation_noise(sols):
+    out = sols["10"].exercise_2(k=10)
+    for name, r in out.items():
+        assert all(0.0 <= x <= 1.0 for x in r["selfish"] + r["cooperative"])
+        assert r["selfish"][0] <= r["cooperative"][0] + 1e-9, name   # a selfish robot never helps
+    noise = sols["10"].exercise_3(sigmas=(0.0, 0.3), k=10)
+    coop = {name: r["cooperative"][0] for name, r in out.items()}
+    for name, (clean, noisy) in noise.items():
+        assert clean == coop[name]                           # sigma = 0 is the plain controller
+        assert noisy <= clean + 1e-9
