@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_np import cli
 from formation_np.train import episode_rewards, read_log
 
 #: estimated policies (Eq. 13), the others' true target policies (plain MADDPG), and no knowledge
@@ -67,8 +68,10 @@ def bootstrap_share(checkpoint, n_envs: int = 64, steps: int = 60, seed: int = 0
 
 
 def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants=None) -> None:
-    """Train every (variant, seed) not yet finished, ``jobs`` at a time; ``variants`` maps a
+    """Train every (variant, seed) not yet finished, ``jobs`` (>= 1) at a time; ``variants`` maps a
     name to extra ``formation_np.train`` flags (default: estimated vs true policies)."""
+    if int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
     todo = []
     for name, flags in (VARIANTS if variants is None else variants).items():
         for seed in seeds:
@@ -159,29 +162,39 @@ def figure(out: Path, seeds, window: int = 200):
     return fig
 
 
+@cli.one_line_errors("python -m formation_np.ablation")
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m formation_np.ablation", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--preset", default="point")
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--transitions", type=int, default=300_000)
-    ap.add_argument("--jobs", type=int, default=2)
+    from formation_np.config import PRESETS
+    ap = cli.ArgumentParser(prog="python -m formation_np.ablation", description=__doc__,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="point", choices=sorted(PRESETS))
+    ap.add_argument("--seeds", type=cli.positive_int, default=3)
+    ap.add_argument("--transitions", type=cli.positive_int, default=300_000)
+    ap.add_argument("--jobs", type=cli.positive_int, default=2, help="trainings at once (>= 1)")
     ap.add_argument("--out", default="runs/ablation")
     ap.add_argument("--figure", default="figures/ablation.png")
     ap.add_argument("--json", default="figures/ablation.json")
     args = ap.parse_args(argv)
+    if args.seeds > 100:
+        raise ValueError(f"--seeds must be at most 100, got {args.seeds}")
     import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
-    out, seeds = Path(args.out), list(range(args.seeds))
-    run_all(args.preset, seeds, args.transitions, args.jobs, out)
+    out, seeds = cli.output_dir(args.out), list(range(args.seeds))
+    cli.output_file(args.figure, "--figure")
+    cli.output_file(args.json, "--json")
+    try:
+        run_all(args.preset, seeds, args.transitions, args.jobs, out)
+    except RuntimeError as e:               # a training failed: its log says why
+        print(f"python -m formation_np.ablation: {e}", file=sys.stderr)
+        return 1
     summary = {"command": "python -m formation_np.ablation " + " ".join(argv if argv is not None else sys.argv[1:]),
                "preset": args.preset, "transitions": args.transitions, "runs": summarise(out, seeds)}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(summary, indent=1))
+    Path(args.json).write_text(cli.dumps(summary, indent=1))
     fig = figure(out, seeds)
     fig.savefig(args.figure, dpi=100)
     print(args.figure)
     print(args.json)
-    print(json.dumps(summary["runs"], indent=1))
+    print(cli.dumps(summary["runs"], indent=1))
     return 0
 
 

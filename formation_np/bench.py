@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from formation_np import cli
 from formation_np.config import EnvConfig, preset
 from formation_np.env import FormationEnv
 from formation_np.evaluate import print_report
@@ -230,12 +231,13 @@ def train_throughput(transitions: int, seed: int = 0) -> float:
     return transitions / max(total - warm, 1e-9)
 
 
+@cli.one_line_errors("python -m formation_np.bench")
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m formation_np.bench", description=__doc__,
+    ap = cli.ArgumentParser(prog="python -m formation_np.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a rough number in seconds)")
-    ap.add_argument("--blas-threads", type=int, default=None, help="BLAS threads (default as in training: 1)")
+    ap.add_argument("--blas-threads", type=cli.positive_int, default=None, help="BLAS threads (default as in training: 1)")
     ap.add_argument("--phases", action="store_true",
                     help="only the update at the reference size, stage by stage (us, medians)")
     args = ap.parse_args(argv)

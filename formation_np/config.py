@@ -1,6 +1,6 @@
 """Every setting of the world and of the learner: frozen dataclasses with named presets.
 
-Each choice the paper leaves open (PAPER.md §6) is a named field here, documented where it is
+Each choice the paper leaves open (``chapters/paper.md``, open decisions 1-8) is a named field here, documented where it is
 declared. ``EnvConfig`` holds the world (robot model, time step, reward and observation);
 ``TrainConfig`` (below) holds MADDPG and the training loop, with the paper's Table I as the
 ``paper`` preset.
@@ -23,16 +23,17 @@ class EnvConfig:
     robot: str = "unicycle"
     """"point": the double integrator of Eq. (1); "unicycle": Eq. (14) driven through the off-axle
     linearisation with the limits (17), (18), the velocity state q of Eq. (1) being the commanded
-    planar velocity of the off-axle point (PAPER.md §6.2)."""
+    planar velocity of the off-axle point (open decision 2 of ``chapters/paper.md``)."""
     dt: float = 0.2
-    """Control time step, s (§6.1; the paper gives none). 60 steps of 0.2 s = 12 s, enough to
-    cross the ~4.7 m diagonal at 1 m/s; at 0.1 s, 60 steps (6 s) are too short."""
+    """Control time step, s (open decision 1; the paper gives none). 60 steps of 0.2 s = 12 s,
+    enough for robot 4's 5.1 m crossing at 1 m/s; at 0.1 s, 60 steps (6 s) are too short (at
+    1 m/s^2 the crossing alone takes at least 6.1 s)."""
     episode_steps: int = 60
     """Steps in one training episode (Table I)."""
     a_max: float = 3.0
     """Largest acceleration |a_k| per axis, m/s^2: the policy's tanh output times a_max. The paper
-    gives v_max but no a_max; at 1 m/s^2 the limited unicycle did not learn to brake onto its
-    target (LEARNING-NOTES.md), at 3 m/s^2 it did."""
+    gives v_max but no a_max; measured here, at 1 m/s^2 the limited unicycle did not learn to
+    brake onto its target (no success in ~450k transitions), at 3 m/s^2 it did (~100k)."""
     w_max: float = 1.0
     """Turn-rate limit, rad/s: |theta_{t+1} - theta_t| <= dt * w_max, Eq. (18), whose right side
     the paper writes dt * v_max (so w_max = v_max numerically)."""
@@ -42,7 +43,7 @@ class EnvConfig:
     """Integration sub-steps of the unicycle in one control step; (v, w) are recomputed from the
     current heading in each."""
     collision_rule: str = "deepening"
-    """When a step counts as a collision (§6.4). "deepening": a robot's nearest-neighbour distance
+    """When a step counts as a collision (open decision 4). "deepening": a robot's nearest-neighbour distance
     L is below the safe distance *and* smaller than at the previous step, so robots 2 and 4 of
     the paper, which start 0.49 m apart, may separate but not close in (default: the only rule
     under which the paper's start is playable and every approach into the safe zone is still
@@ -83,7 +84,7 @@ class EnvConfig:
     a_t), unlike a penalty on a_t - a_t-1; with the velocity action it prices every change of
     set-point, so a policy that dithers from step to step pays for it."""
     observation: str = "neighbours"
-    """What robot i observes (§6.5), always in the frame of its reference estimate, so a policy
+    """What robot i observes (open decision 5), always in the frame of its reference estimate, so a policy
     works for a shifted or rotated formation. "paper": own state and the error to the own desired
     position; "neighbours": plus relative positions and velocities of the other robots (see the
     table in ``formation_np.env``)."""
@@ -97,7 +98,7 @@ class EnvConfig:
     """Draw every initial heading uniformly in [-pi, pi) at reset (the unicycle then learns to
     turn); False keeps the scenario's headings."""
     leaders: tuple = (0,)
-    """Robots that see the reference s^r directly (pinned consensus, §6.6); () for average
+    """Robots that see the reference s^r directly (pinned consensus, open decision 6); () for average
     consensus on the initial estimates."""
     consensus_eps: float = 0.25
     """Consensus step size; checked against 2 / lambda_max(L + G)."""
@@ -210,14 +211,14 @@ def field_docs(cls) -> dict:
 class TrainConfig:
     """MADDPG with policy estimation (Sec. III, Algorithm 1) and its training loop.
 
-    Values the paper does not give (PAPER.md §6.8) follow the MADDPG defaults unless measured
+    Values the paper does not give (``chapters/paper.md``, open decision 8) follow the MADDPG defaults unless measured
     otherwise; every difference of a tuned preset from ``paper`` is said in ``PRESETS`` below.
     """
 
     env: EnvConfig = EnvConfig()
     """The world the agents learn in."""
     gamma: float = 0.001
-    """Discount factor (Table I, §6.3): almost myopic; with the dense reward (16) computed on the
+    """Discount factor (Table I, open decision 3): almost myopic; with the dense reward (16) computed on the
     next state, the critic is a one-step look-ahead that sees the distance it closes and the -10
     it would cause."""
     actor_lr: float = 1e-3

@@ -2,7 +2,7 @@
 
 ``[--out DIR] [--train] [--seed S] [--window W]``. By default everything comes from the weights
 and training log shipped in the package (seconds, headless). ``--train`` first retrains the
-policy from scratch (minutes) into ``runs/reproduce`` and draws from that instead.
+policy from scratch (minutes) into ``OUT/reproduce_run`` and draws from that instead.
 ``--policy horizon`` draws them from the gamma = 0.9 policy of the ``horizon`` preset instead of
 the paper-recipe (gamma = 0.001) ``unicycle`` policy.
 
@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_np import cli
+
 FIGURES = [str(k) for k in range(1, 11)] + ["gif", "all"]
 
 
@@ -42,8 +44,9 @@ def closest_approach_step(ro) -> int:
     return int(np.argmin(d)) if np.isfinite(d).any() else len(d) // 2
 
 
+@cli.one_line_errors("python -m formation_np.reproduce")
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m formation_np.reproduce", description=__doc__,
+    ap = cli.ArgumentParser(prog="python -m formation_np.reproduce", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fig", required=True, help="figure number 1..10, 'gif' or 'all'")
     ap.add_argument("--out", default="figures", help="output folder (default figures/)")
@@ -51,8 +54,8 @@ def main(argv=None) -> int:
                     help="the shipped policy to draw: unicycle (gamma = 0.001, the paper's recipe; "
                          "default) or horizon (gamma = 0.9)")
     ap.add_argument("--train", action="store_true", help="retrain from scratch first (minutes)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of --train")
-    ap.add_argument("--window", type=int, default=200, help="moving-average window of Fig. 2 (episodes)")
+    ap.add_argument("--seed", type=cli.nonnegative_int, default=0, help="seed of --train")
+    ap.add_argument("--window", type=cli.positive_int, default=200, help="moving-average window of Fig. 2 (episodes)")
     args = ap.parse_args(argv)
     if args.fig not in FIGURES:
         print(f"error: unknown figure {args.fig!r}; valid: {', '.join(FIGURES)}", file=sys.stderr)
@@ -65,13 +68,12 @@ def main(argv=None) -> int:
     from formation_np.scenario import paper_scenario
     from formation_np.train import episode_rewards
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = cli.output_dir(args.out)
     ckpt, log = shipped_checkpoint(args.policy), shipped_log(args.policy)
     if args.train:
         from formation_np.config import preset
         from formation_np.train import train
-        run_dir = Path("runs") / "reproduce"
+        run_dir = out / "reproduce_run"          # under --out, like everything this command writes
         train(preset(args.policy), seed=args.seed, out_dir=run_dir, progress=lambda s: print(s, flush=True))
         ckpt, log = run_dir / "best.npz", run_dir / "episodes.csv"
     try:

@@ -13,7 +13,8 @@ and turns);  e. consensus from each robot's own initial estimate over intermitte
 dropout) and switching communication graphs;  f. other N and shapes from the scenario files in
 ``formation_np/scenarios`` (a learned policy trained for each with ``--train``);
 and the discount question: learning curves and metrics for gamma = 0.001, 0.95, 0.99 on the
-same seed (``--train`` runs them; otherwise the runs found in ``runs/study`` are used).
+same seed (``--train`` runs them into ``OUT/study_train_runs``; otherwise the exported runs in
+``--runs`` are used).
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_np import cli
 from formation_np.baselines import CONTROLLERS
 from formation_np.env import observation_slices
 from formation_np.evaluate import (EVAL_SECONDS, load_policy, metrics, random_starts, rollout,
@@ -93,17 +95,18 @@ def export_runs(full: Path, dst: Path) -> None:
             shutil.copyfile(d / "episodes.csv", dst / "gamma" / f"gamma{g}_episodes.csv")
 
 
+@cli.one_line_errors("python -m formation_np.study")
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m formation_np.study", description=__doc__,
+    ap = cli.ArgumentParser(prog="python -m formation_np.study", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="20 random starts instead of 100")
     ap.add_argument("--out", default="figures")
     ap.add_argument("--runs", default="figures/study_runs",
                     help="the study's exported policies and logs (committed; --train remakes them)")
     ap.add_argument("--train", action="store_true",
-                    help="train the shape and discount runs missing in runs/study (about 40 min on 2 cores) "
+                    help="train the shape and discount runs missing in OUT/study_train_runs (about 40 min on 2 cores) "
                          "and export them into --runs")
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=cli.positive_int, default=2)
     args = ap.parse_args(argv)
     import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
     import matplotlib.pyplot as plt
@@ -112,7 +115,9 @@ def main(argv=None) -> int:
     from formation_np.ablation import run_all
     from formation_np.train import episode_rewards
 
-    out, runs = Path(args.out), Path(args.runs)
+    out, runs = cli.output_dir(args.out), Path(args.runs)
+    if args.train:
+        cli.output_dir(runs, "--runs")
     out.mkdir(parents=True, exist_ok=True)
     k = 20 if args.quick else 100
     rng = lambda: np.random.default_rng(0)
@@ -191,7 +196,7 @@ def main(argv=None) -> int:
     shape_variants = {name: ["--scenario", str(SCENARIO_DIR / f"{name}.json")] for name in SHAPES}
     gamma_variants = {f"gamma{g}": ["--set", f"gamma={g}"] for g in GAMMAS}
     if args.train:
-        full = Path("runs") / "study"
+        full = out / "study_train_runs"          # under --out, like everything this command writes
         run_all("unicycle", [0], 600_000, args.jobs, full / "gamma", gamma_variants)
         run_all("unicycle", [0], 300_000, args.jobs, full / "shapes", shape_variants)
         export_runs(full, runs)

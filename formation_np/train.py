@@ -724,6 +724,8 @@ def main(argv=None) -> int:
 def _run(args) -> int:
     from formation_np.runtime import cli_default
     cfg, scenario = build_config(args)
+    probe = FormationEnv(scenario, cfg.env, 1)
+    check_bounds(cfg, probe.N, probe.obs_dim)           # before anything is created or allocated
     out = cli.output_dir(args.out)
     cli_default(args.blas_threads)
     print(f"training preset {args.preset!r} (seed {args.seed}) into {out}: "
