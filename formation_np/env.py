@@ -27,8 +27,8 @@ slice                      units      meaning
 (unicycle only) last 2     1          cos, sin of theta_i - theta_ci, own heading
 =========================  =========  ======================================================
 
-``observation="paper"`` (o_i = s_i, ``chapters/paper.md``, open decision 5): p_i - c_i (m), q_i (m/s), p^d_i - p_i (m),
-plus the two unicycle entries; robot i sees no other robot.
+``observation="paper"`` (o_i = s_i; ``chapters/paper.md``, open decision 5): p_i - c_i (m),
+q_i (m/s), p^d_i - p_i (m), plus the two unicycle entries; robot i sees no other robot.
 Shapes: B environments, N robots; positions (B, N, 2) m, headings (B, N) rad.
 """
 from __future__ import annotations

@@ -12,8 +12,8 @@ Unicycle (Eq. 14): axle centre r = (r_x, r_y), heading theta, commands (v, w)::
 The off-axle point ``p = r + d (cos theta, sin theta)`` moves with ``p' = J(theta) [v, w]`` with
 ``J = [[cos, -d sin], [sin, d cos]]``. Its inverse is the linearising map of Sec. IV,
 ``M(theta) = J^-1 = [[cos, sin], [-sin/d, cos/d]]``, det M = 1/d: commanding
-``(v, w) = M(theta) q`` makes p move with exactly the planar velocity q (``chapters/paper.md``, open decision 2). The
-limits then clip the commands: |v| <= v_max (17) and |w| <= w_max, i.e. |theta_{t+1} - theta_t|
+``(v, w) = M(theta) q`` makes p move with exactly the planar velocity q (``chapters/paper.md``,
+open decision 2). The limits then clip the commands: |v| <= v_max (17) and |w| <= w_max, i.e. |theta_{t+1} - theta_t|
 <= dt w_max (18); the paper's (18) reads "dt v_max", so ``w_max = v_max`` numerically (rad/s).
 
 Shapes: leading axes are free, e.g. (B, N) for B environments of N robots; vectors end in 2.

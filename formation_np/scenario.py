@@ -6,7 +6,7 @@ any N >= 2, in a JSON file::
     {"initial_positions": [[x, y], ...],     # m, N rows
      "offsets": [[x, y], ...],               # m, N rows: desired offset from the centre, Eq. (15)
      "initial_headings": [...],              # rad, optional (default 0)
-     "reference": [x_c, y_c, theta_c],       # optional (default [0, 0, 0], chapters/paper.md, open decision 6)
+     "reference": [x_c, y_c, theta_c],       # optional (default [0, 0, 0]; chapters/paper.md, decision 6)
      "graph": [[i, j], ...] or "ring",       # optional communication graph (default "ring")
      "safe_distance": 0.6,                   # m, optional (Table II)
      "v_max": 1.0}                           # m/s, optional (Table II)

@@ -8,6 +8,8 @@ import pytest
 
 from formation_np import checkpoint
 from formation_np.config import preset
+from formation_np.env import FormationEnv
+from formation_np.scenario import paper_scenario
 from formation_np.train import train
 
 SMOKE = preset("smoke")
@@ -123,7 +125,13 @@ def test_bench_quick_json_reports_every_key():
                 "hidden", "batch", "dtype", "env_step_us_b1", "env_agent_steps_per_s_b256", "train_env_steps_per_s"):
         assert key in d, key
     assert 0 < d["update_ms_p10"] <= d["update_ms_median"] <= d["update_ms_p90"]
-    assert d["obs_dim"] == 20 and d["batch"] == 256 and d["env_agent_steps_per_s_b256"] > 0
+    # the shipped (unicycle) setting: O = q 2 + error 2 + relative positions and velocities of the
+    # N - 1 others 2 (N - 1) each + own velocity 2 + heading 2 (the table in formation_np.env)
+    shipped = preset("unicycle")
+    n = paper_scenario().n_agents
+    assert d["obs_dim"] == 2 + 2 + 4 * (n - 1) + 2 + 2 == FormationEnv(config=shipped.env).obs_dim
+    assert d["batch"] == shipped.batch_size and d["hidden"] == list(shipped.hidden)
+    assert d["env_agent_steps_per_s_b256"] > 0
 
 
 def test_keep_freed_memory_takes_on_glibc():
@@ -142,13 +150,36 @@ def test_bench_phases_cover_the_update_stage_by_stage():
     assert all(v > 0 for v in ph.values())
 
 
+def reference_update_flops(N=4, O=12, A=2, H=64, S=130):
+    """FLOPs of the matrix products of one update, from the layer widths (2 m k n a product).
+
+    Per agent, with fwd(d) = 2 S sum_l d_l d_{l+1} (3 products; the weight gradients cost the
+    same) and inp(d) = 2 S (d_3 d_2 + d_2 d_1) (the input gradients of layers 2 and 1):
+    N - 1 approximators forward, weight and input gradients; the critic target: N - 1 target
+    approximators, the target actor and the target critic forward; the critic forward, weight
+    and input gradients; the actor path: actor forward, critic forward, the critic's input
+    gradients down to its a_i rows only (2 S H A) and the actor's weight and input gradients."""
+    approx, actor, critic = (O, H, H, 2 * A), (O, H, H, A), (N * (O + A), H, H, 1)
+    fwd = lambda d: 2 * S * sum(a * b for a, b in zip(d[:-1], d[1:]))
+    inp = lambda d: 2 * S * (d[3] * d[2] + d[2] * d[1])
+    per_agent = ((N - 1) * (2 * fwd(approx) + inp(approx))
+                 + (N - 1) * fwd(approx) + fwd(actor) + fwd(critic)
+                 + 2 * fwd(critic) + inp(critic)
+                 + fwd(actor) + fwd(critic) + inp(critic) + 2 * S * H * A + fwd(actor) + inp(actor))
+    return N * per_agent
+
+
 def test_floor_plan_counts_the_reference_gemms():
     """61 products per agent: approximators 3 x (3 + 3 + 2), targets 3 x 3 + 3 + 3, critic 3 + 5,
-    actor path 3 + 3 + 3 + 5; 122.47 MFLOP at the reference size, as shared/bench states."""
-    from formation_np.bench import floor_plan, time_vs_floor
+    actor path 3 + 3 + 3 + 5; the FLOPs derived from the layer widths (122 470 400 at the reference
+    size: N = 4, O = 12, A = 2, hidden 64, batch 130)."""
+    from formation_np.bench import REFERENCE, floor_plan, time_vs_floor
     ops, flops = floor_plan()
-    assert len(ops) == 4 * 61 == 244
-    assert abs(flops / 1e6 - 122.47) < 0.01
+    assert len(ops) == 4 * (3 * (3 + 3 + 2) + 3 * 3 + 3 + 3 + (3 + 5) + (3 + 3 + 3 + 5)) == 244
+    assert REFERENCE["obs_dim"] == 12 and REFERENCE["batch"] == 130 and REFERENCE["hidden"] == (64, 64)
+    assert flops == reference_update_flops() == sum(2 * a.shape[0] * a.shape[1] * b.shape[1] for a, b, _ in ops)
     assert all(a.shape[1] == b.shape[0] and c.shape == (a.shape[0], b.shape[1]) for a, b, c in ops)
+    small = floor_plan(n_agents=3, obs=5, act=2, hidden=8, batch=7)[1]    # the formula, not one number
+    assert small == reference_update_flops(N=3, O=5, A=2, H=8, S=7)
     r = time_vs_floor(4, block=2)
     assert r["update_ms"] > 0 and r["floor_ms"] > 0 and r["ratio"] == r["update_ms"] / r["floor_ms"]
