@@ -1,6 +1,9 @@
 """The side-by-side comparison of benchmarks/README.md: one run alternating the commands, round by round.
 
-    python benchmarks/compare.py --shared ../shared/bench --torch-python torch-venv/bin/python [--rounds 5]
+    python benchmarks/compare.py --shared REFS --torch-python torch-venv/bin/python [--rounds 5]
+
+REFS is the folder of the three reference scripts, which are not part of this repository
+(benchmarks/README.md says what each one times).
 
 Each round runs, one after the other: the plain PyTorch update (``torch_maddpg.py``), the tuned one
 (``torch_maddpg_batched.py``), the NumPy GEMM floor as shipped (``numpy_floor.py``, OpenBLAS's
@@ -51,7 +54,7 @@ def commands(shared: Path, torch_python: str | None) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--shared", type=Path, required=True, help="the folder of numpy_floor.py and the torch scripts")
+    ap.add_argument("--shared", type=Path, required=True, help="the folder of the reference scripts numpy_floor.py, torch_maddpg.py and torch_maddpg_batched.py (not part of this repository; see benchmarks/README.md)")
     ap.add_argument("--torch-python", default=None, help="the interpreter of a virtual environment with torch")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--out", type=Path, default=None, help="append the raw JSON lines here")

@@ -3,23 +3,24 @@
 Measures, as median / p10 / p90 over many repetitions after a warm-up:
 
 (a) one full update step of all agents (approximators, critic targets, critics, actors, soft
-    updates, minibatch sampling included) at the size of ``shared/bench`` (N = 4, observation
-    12, batch 130, 2 x 64 hidden, float32: the reference the PyTorch scripts time) and at the
+    updates, minibatch sampling included) at the reference size (N = 4, observation
+    12, batch 130, 2 x 64 hidden, float32: the size the PyTorch reference scripts of
+    benchmarks/README.md time) and at the
     shipped configuration's size;
 (b) one environment step for B = 1 and B = 256 environments (unicycle, 4 substeps, resets of
     the ended environments included);
 (c) end-to-end training throughput: environment transitions per second of the training loop,
     updates included, at the shipped configuration.
 
-(d) the update against the GEMM floor (:func:`floor_plan`, the 244 products of
-    ``shared/bench/numpy_floor.py``), in alternating blocks in one process: ``update_over_floor``
+(d) the update against the GEMM floor (:func:`floor_plan`, the 244 matrix products an update
+    needs and nothing else), in alternating blocks in one process: ``update_over_floor``
     is the ratio of their medians, robust to the machine's drift.
 
 ``--phases`` times only the update at the reference size, stage by stage (sampling, approximators,
 their clipping + Adam, critic targets, critics, ..., soft updates), by timing the learner's stage
 methods (:data:`STAGES`) from outside.
 
-One difference from ``shared/bench``: this project samples one minibatch for all agents (the
+One difference from the PyTorch reference scripts (benchmarks/README.md): this project samples one minibatch for all agents (the
 same S transitions train every agent), the reference draws one per agent; the FLOPs are the same.
 """
 from __future__ import annotations
@@ -118,7 +119,7 @@ def time_phases(obs_dim: int, batch: int, hidden, steps: int, dtype="float32", s
 def floor_plan(dtype="float32", seed: int = 0, n_agents: int = 4, obs: int = 12, act: int = 2,
                hidden: int = 64, batch: int = 130):
     """The matrix products one update needs and nothing else: the GEMM floor of
-    ``shared/bench/numpy_floor.py`` rebuilt here (same 244 products, 122.5 MFLOP at the reference
+    the reference script ``numpy_floor.py`` (benchmarks/README.md) rebuilt here (same 244 products, 122.5 MFLOP at the reference
     size), so that it can be timed interleaved with our update in one process.
 
     Per agent: 3 approximators forward (3 each) and backward (3 weight and 2 input gradients);
