@@ -1,0 +1,137 @@
+"""Checkpoints: shapes known before reading, damaged or hostile files refused with a clear
+ValueError, atomic writes that follow the umask."""
+import io
+import json
+import os
+import zipfile
+
+import numpy as np
+import pytest
+
+from formation_np import checkpoint
+from formation_np.config import preset
+from formation_np.maddpg import MADDPG
+
+CFG = preset("smoke").replace(hidden=(8, 8))
+N, O = 4, 16
+
+
+@pytest.fixture
+def agent():
+    return MADDPG(N, O, 2, CFG, np.random.default_rng(0))
+
+
+@pytest.fixture
+def good(tmp_path, agent):
+    return checkpoint.save(tmp_path / "c.npz", agent.arrays(), CFG, {"n_agents": N, "obs_dim": O})
+
+
+def rewrite(src, dst, change=None, drop=(), add=None, raw=None):
+    """Copy the .npz ``src`` to ``dst`` with some arrays changed, dropped or added."""
+    data = {k: v for k, v in np.load(src, allow_pickle=False).items() if k not in drop}
+    data.update(change or {})
+    np.savez(dst, **data, **(add or {}))
+    if raw:
+        with zipfile.ZipFile(dst, "a") as z:
+            for name, payload in raw.items():
+                z.writestr(name, payload, compress_type=zipfile.ZIP_DEFLATED)
+    return dst
+
+
+@pytest.mark.parametrize("name,critic_input", [("smoke", "joint"), ("unicycle", "joint"),
+                                               ("point", "own"), ("paper", "joint")])
+def test_learner_shapes_are_those_of_the_learner(name, critic_input):
+    cfg = preset(name).replace(critic_input=critic_input, hidden=(5, 7))
+    for n, o in ((2, 6), (4, 20), (5, 13)):
+        ag = MADDPG(n, o, 2, cfg, np.random.default_rng(0))
+        want = {k: np.shape(v) for k, v in ag.arrays().items()}
+        assert checkpoint.learner_shapes(cfg, n, o) == want
+
+
+def test_round_trip_and_unknown_members_are_not_read(tmp_path, good, agent):
+    arrays, cfg, meta = checkpoint.load(good)
+    assert cfg == CFG and meta == {"n_agents": N, "obs_dim": O}
+    for k, v in agent.arrays().items():
+        np.testing.assert_array_equal(arrays[k], v)
+    # a 70 MB member of zeros (70 kB compressed) under a name nobody asked for: ignored, unread
+    bomb = io.BytesIO()
+    np.save(bomb, np.zeros(70 << 17))
+    path = rewrite(good, tmp_path / "b.npz", raw={"junk.npy": bomb.getvalue()})
+    arrays, _, _ = checkpoint.load(path)
+    assert "junk" not in arrays and set(arrays) == set(agent.arrays())
+
+
+def test_an_expected_name_inflating_beyond_its_shape_is_refused(tmp_path, good):
+    bomb = io.BytesIO()
+    np.save(bomb, np.zeros((70 << 17,), np.float32))
+    path = rewrite(good, tmp_path / "b.npz", drop=("actors.params",), raw={"actors.params.npy": bomb.getvalue()})
+    with pytest.raises(ValueError, match=r"actors.params.*shape"):
+        checkpoint.load(path)
+
+
+@pytest.mark.parametrize("kind", ["nan", "inf", "int", "bool", "complex", "float16", "shape", "object_str"])
+def test_bad_weights_are_refused(tmp_path, good, kind):
+    a = np.load(good)["actors.params"]
+    bad = {"nan": np.where(np.arange(a.size).reshape(a.shape) == 3, np.nan, a),
+           "inf": np.full_like(a, np.inf), "int": a.astype(np.int32), "bool": a > 0,
+           "complex": a.astype(complex), "float16": a.astype(np.float16), "shape": a[:, :-1],
+           "object_str": np.array(["x"] * a.size).reshape(a.shape)}[kind]
+    path = rewrite(good, tmp_path / "x.npz", change={"actors.params": bad})
+    with pytest.raises(ValueError, match="actors.params"):
+        checkpoint.load(path)
+
+
+@pytest.mark.parametrize("meta", [{"n_agents": "4", "obs_dim": O}, {"n_agents": 4.0, "obs_dim": O},
+                                  {"n_agents": True, "obs_dim": O}, {"n_agents": 10**9, "obs_dim": O},
+                                  {"n_agents": N, "obs_dim": -1}, [1, 2], "text",
+                                  {"n_agents": N, "obs_dim": O, "transitions": -5}])
+def test_mistyped_metadata_is_refused(tmp_path, good, meta):
+    path = rewrite(good, tmp_path / "m.npz", change={"meta_json": np.array(json.dumps(meta))})
+    with pytest.raises(ValueError, match="meta"):
+        checkpoint.load(path)
+
+
+@pytest.mark.parametrize("change", [{"gamma": "x"}, {"hidden": [1.5]}, {"batch_size": True},
+                                    {"policy_estimation": "False"}, {"no_such_field": 1}, {"env": 3}])
+def test_mistyped_configuration_is_refused(tmp_path, good, change):
+    d = json.loads(checkpoint.config_to_json(CFG))
+    d.update(change)
+    path = rewrite(good, tmp_path / "c2.npz", change={"config_json": np.array(json.dumps(d))})
+    with pytest.raises(ValueError, match="configuration"):
+        checkpoint.load(path)
+
+
+@pytest.mark.parametrize("version", [np.array(99), np.array("1"), np.array(1.0), np.array([1, 1])])
+def test_wrong_format_version_is_refused(tmp_path, good, version):
+    path = rewrite(good, tmp_path / "v.npz", change={"format_version": version})
+    with pytest.raises(ValueError, match="format"):
+        checkpoint.load(path)
+
+
+def test_truncated_files_are_refused(tmp_path, good):
+    data = good.read_bytes()
+    for k in range(1, 10):
+        p = tmp_path / f"t{k}.npz"
+        p.write_bytes(data[:len(data) * k // 10])
+        with pytest.raises(ValueError, match="not a readable|no format_version|truncated"):
+            checkpoint.load(p)
+
+
+@pytest.mark.parametrize("umask,mode", [(0o077, 0o600), (0o022, 0o644), (0o002, 0o664)])
+def test_save_follows_the_umask(tmp_path, agent, umask, mode):
+    old = os.umask(umask)
+    try:
+        p = checkpoint.save(tmp_path / "u.npz", agent.arrays(), CFG, {})
+    finally:
+        os.umask(old)
+    assert p.stat().st_mode & 0o777 == mode
+    assert not list(tmp_path.glob(".*.tmp.npz"))
+
+
+def test_save_writes_strict_json_and_clean_temporaries(tmp_path, agent):
+    p = checkpoint.save(tmp_path / "s.npz", agent.arrays(), CFG, {"loss": float("nan"), "x": [float("inf")]})
+    _, _, meta = checkpoint.load(p)
+    assert meta == {"loss": None, "x": [None]}
+    stale = tmp_path / ".s.npz.123.abcd.tmp.npz"
+    stale.write_bytes(b"partial")
+    assert checkpoint.clean_temporaries(tmp_path) == [stale] and not stale.exists() and p.exists()
