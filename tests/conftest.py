@@ -1,17 +1,63 @@
-"""Test set-up: hypothesis profiles chosen by FORMATION_NP_TEST_PROFILE (ci | dev | thorough).
+"""Test set-up: hypothesis profiles chosen by FORMATION_NP_TEST_PROFILE (ci | dev | thorough | fixed).
 
-``ci`` (the default) is derandomized: the same examples every run, so CI is reproducible;
-``dev`` and ``thorough`` draw new examples each run to keep searching (thorough: 500 a property,
-all passing when this was written)."""
+The profiles, and why:
+
+* ``ci`` (the default): 25 examples a property, **randomised**, deadline off. A property test
+  is a search for a counterexample; derandomised it would try the same 25 inputs on every run,
+  fixed examples that never find anything new. Randomised, every run (every CI job, every
+  developer's run) searches 25 fresh inputs, so the suite keeps looking. The seed of the run is
+  printed in pytest's header ("hypothesis seed: S"); ``pytest --hypothesis-seed=S`` (or
+  ``FORMATION_NP_HYPOTHESIS_SEED=S``) replays it, and a failing example is also kept in
+  ``.hypothesis/`` and tried first next time. 25 is what the time budget allows: the heaviest
+  properties are finite-difference gradient checks (~0.1 s an example). The deadline is off
+  because the machines that run the suite are shared and slow (2 cores, training runs beside
+  it): a deadline would fail on load, not on a bug; the too_slow health check is off likewise.
+* ``fixed``: the old derandomised ``ci`` (the same 25 examples every run), for bisecting a
+  change with everything else held still.
+* ``dev`` (60) and ``thorough`` (500 a property, all passing when this was written): longer
+  searches, randomised, for before a release or after touching the maths.
+"""
 import os
 
 import matplotlib
+import numpy as np
+import pytest
 from hypothesis import HealthCheck, settings
 
 matplotlib.use("Agg")
 
-settings.register_profile("ci", max_examples=25, deadline=None, derandomize=True,
-                          suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("dev", max_examples=60, deadline=None)
-settings.register_profile("thorough", max_examples=500, deadline=None)
-settings.load_profile(os.environ.get("FORMATION_NP_TEST_PROFILE", "ci"))
+_SLOW_OK = [HealthCheck.too_slow]
+settings.register_profile("ci", max_examples=25, deadline=None, suppress_health_check=_SLOW_OK)
+settings.register_profile("fixed", max_examples=25, deadline=None, derandomize=True,
+                          suppress_health_check=_SLOW_OK)
+settings.register_profile("dev", max_examples=60, deadline=None, suppress_health_check=_SLOW_OK)
+settings.register_profile("thorough", max_examples=500, deadline=None, suppress_health_check=_SLOW_OK)
+PROFILE = os.environ.get("FORMATION_NP_TEST_PROFILE", "ci")
+settings.load_profile(PROFILE)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config):
+    """Choose the run's hypothesis seed before hypothesis's own plugin reads --hypothesis-seed,
+    so that it can be printed and replayed (not for ``fixed``, which has no seed to choose)."""
+    if PROFILE == "fixed" or config.getoption("hypothesis_seed", None) is not None:
+        return
+    seed = os.environ.get("FORMATION_NP_HYPOTHESIS_SEED")
+    if seed is None:
+        seed = int(np.random.SeedSequence().entropy % 2**32)     # fresh entropy from the OS
+    config.option.hypothesis_seed = str(int(seed))
+
+
+def pytest_report_header(config):
+    seed = config.getoption("hypothesis_seed", None)
+    if seed is None:
+        return f"hypothesis profile {PROFILE!r}: derandomised"
+    return f"hypothesis seed: {seed} (replay with --hypothesis-seed={seed}), profile {PROFILE!r}"
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """The seed again after a failing run (the header is not shown under -q)."""
+    seed = config.getoption("hypothesis_seed", None)
+    if seed is not None and terminalreporter.stats.get("failed"):
+        terminalreporter.write_line(f"hypothesis seed of this run: {seed} "
+                                    f"(replay with --hypothesis-seed={seed})")
