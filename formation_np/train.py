@@ -533,7 +533,11 @@ def _train_locked(cfg, scenario, seed, out, resume, progress, progress_every, sa
     if out is not None:
         at = loop.transitions if resume else None
         ep_log = CsvLog(out / "episodes.csv", EPISODE_COLUMNS, at)
-        ev_log = CsvLog(out / "evals.csv", eval_columns(cfg), at)
+        try:
+            ev_log = CsvLog(out / "evals.csv", eval_columns(cfg), at)
+        except BaseException:
+            ep_log.close()
+            raise
     t0 = t_print = time.perf_counter()
     saved_at = loop.transitions if resume else None      # where the newest resume.npz stands
 
