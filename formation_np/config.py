@@ -72,6 +72,11 @@ class EnvConfig:
     (the distance closed this step, a small error term that keeps the last centimetres worth
     reaching at a long horizon, an effort term, an acceleration term); collisions get
     ``collision_reward`` as in (16)."""
+    error_norm: str = "l1"
+    """The norm of the error e_i in the "progress" reward: "l1" as in Eq. (16), or "l2"
+    (Euclidean). Under l1 a step closes the most error along a diagonal (|dx| + |dy| is largest
+    at 45 degrees), which bends the paths; l2 makes the straight line the fastest way in. The
+    "paper" reward is always l1."""
     progress_weight: float = 5.0
     """k_p of the "progress" reward (1/m)."""
     error_weight: float = 0.1
@@ -123,6 +128,7 @@ class EnvConfig:
         _choice("initial_estimate", self.initial_estimate, ("reference", "own"))
         _choice("action", self.action, ACTIONS)
         _choice("reward", self.reward, REWARDS)
+        _choice("error_norm", self.error_norm, ("l1", "l2"))
         for name in ("progress_weight", "error_weight", "effort_weight", "accel_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")

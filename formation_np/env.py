@@ -152,7 +152,7 @@ class FormationEnv:
         edges = np.array(graph_edges(self.scenario.graph, N), int).reshape(-1, 2)
         self._edge_parity = [adjacency(N, edges[k::2]) for k in (0, 1)]
         self.prev_nearest = np.zeros((B, N))
-        self.prev_l1 = np.zeros((B, N))    # ||p^d_i - p_i||_1 before the step (progress reward)
+        self.prev_err = np.zeros((B, N))   # ||p^d_i - p_i|| before the step (progress reward)
         self._obs_map = observation_map(N, self.config.observation, self.config.robot)
         self._obs_dim = self.obs_dim
         self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
@@ -235,8 +235,7 @@ class FormationEnv:
         self._heading[0][idx], self._heading[1][idx] = heading[..., 0], heading[..., 1]
         self._set_frame(idx)
         self.prev_nearest[idx] = nearest_distances(self.p[idx])
-        err = self.p_des[idx] - self.p[idx]
-        self.prev_l1[idx] = np.abs(err[..., 0]) + np.abs(err[..., 1])
+        self.prev_err[idx] = self._error_norm(self.p_des[idx] - self.p[idx])
 
     def _set_frame(self, idx=None) -> None:
         """After the estimates change (of environments ``idx``, default all): cos and sin of
@@ -306,22 +305,30 @@ class FormationEnv:
         nearest = nearest_distances(self.p)
         collided = self._collided(nearest)
         err = self.p_des - self.p
-        l1 = np.abs(err[..., 0]) + np.abs(err[..., 1])                    # ||e_i||_1 after the step
+        e = self._error_norm(err)                                         # ||e_i|| after the step
         if cfg.reward == "paper":
-            reward = -l1
+            reward = -e
         else:
-            reward = (cfg.progress_weight * (self.prev_l1 - l1) - cfg.error_weight * l1
+            reward = (cfg.progress_weight * (self.prev_err - e) - cfg.error_weight * e
                       - cfg.effort_weight * (action * action).sum(-1))
             if cfg.accel_weight:
                 dq = (self.q - q_old) / (cfg.a_max * cfg.dt)               # applied acceleration / a_max
                 reward -= cfg.accel_weight * (dq * dq).sum(-1)
         reward = np.where(collided, cfg.collision_reward, reward)
-        self.prev_nearest, self.prev_l1 = nearest, l1
+        self.prev_nearest, self.prev_err = nearest, e
         self.t += 1
         terminal = collided if cfg.collision_ends_episode else np.zeros_like(collided)
         ended = terminal.any(1) | (self.t >= cfg.episode_steps)
         obs = self._last_obs = self.observe()
         return obs, reward, terminal, ended, {"collided": collided, "nearest": nearest}
+
+    def _error_norm(self, err: np.ndarray) -> np.ndarray:
+        """||e||_1 = |e_x| + |e_y| of Eq. (16), or the Euclidean ||e||_2 if the progress reward
+        asks for it (``EnvConfig.error_norm``); err (..., 2) m -> (...) m."""
+        ex, ey = err[..., 0], err[..., 1]
+        if self.config.reward == "progress" and self.config.error_norm == "l2":
+            return np.sqrt(ex * ex + ey * ey)
+        return np.abs(ex) + np.abs(ey)
 
     def _links(self) -> np.ndarray | None:
         """(B, N, N) working links this step (EnvConfig.link_dropout, switch_every), or None."""

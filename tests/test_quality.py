@@ -137,7 +137,11 @@ def test_the_horizon_preset_is_what_its_name_says():
     (["--sense-noise", "nan"], "--sense-noise"),
 ])
 def test_evaluate_rejects_bad_policy_and_noise_in_one_line(argv, needle, capsys):
-    assert ev.main(argv) == 2
+    try:
+        code = ev.main(argv)
+    except SystemExit as e:          # argparse's own checks exit from inside main
+        code = e.code
+    assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
 
