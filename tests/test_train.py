@@ -99,9 +99,13 @@ def test_ablation_cli_smoke(tmp_path):
             "--out", str(tmp_path / "runs"), "--figure", str(tmp_path / "a.png"), "--json", str(tmp_path / "a.json"))
     assert p.returncode == 0, p.stdout + p.stderr
     summary = json.loads((tmp_path / "a.json").read_text())
-    assert set(summary["runs"]) == {"estimated", "true"}
+    assert set(summary["runs"]) == {"estimated", "true", "independent"}
     assert summary["runs"]["estimated"][0]["approx_error_last"] > 0
     assert summary["runs"]["true"][0]["approx_error_last"] is None
+    for runs in summary["runs"].values():
+        # the smoke preset's gamma = 0.001: almost none of the target is bootstrapped
+        assert 0.0 <= runs[0]["bootstrap_share"] < 0.01
+    assert summary["runs"]["true"][0]["estimation_shift"] == 0.0
     assert (tmp_path / "a.png").stat().st_size > 5000
 
 
