@@ -61,7 +61,7 @@ import numpy as np
 
 from formation_np import checkpoint, cli
 from formation_np.config import DEFAULT_PRESET, PRESETS, EnvConfig, TrainConfig, preset
-from formation_np.env import FormationEnv
+from formation_np.env import FormationEnv, observation_slices
 from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
 from formation_np.maddpg import MADDPG, NonFiniteLossError
 from formation_np.replay import ReplayBuffer
@@ -231,8 +231,14 @@ def estimate_memory(cfg: TrainConfig, n_agents: int, obs_dim: int, act_dim: int 
     D = N * (O + A) if getattr(cfg, "critic_input", "joint") == "joint" else O + A
     K = N + N + N * (N - 1)                                           # networks evaluated at once
     batch = 4 * S * N * (D + 1) + 6 * S * K * sum(cfg.hidden) + 4 * S * N * N * (O + A)
-    env = 40 * cfg.n_envs * N * (N + O)                                # states, distances, observations
+    env = 40 * cfg.n_envs * N * (N + O) + 5 * N * N * O                # states, distances, observations
     return int(replay + 6 * params * item + batch * item + env * 8)
+
+
+def _sizes(scenario: Scenario, cfg: TrainConfig) -> tuple[int, int]:
+    """(N, O) of the world, without building it (its observation map alone is N^2 O numbers)."""
+    sl = observation_slices(scenario.n_agents, cfg.env.observation, cfg.env.robot)
+    return scenario.n_agents, max(s.stop for s in sl.values())
 
 
 def check_bounds(cfg: TrainConfig, n_agents: int, obs_dim: int) -> None:
@@ -495,8 +501,8 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     rng = np.random.default_rng(seed)
+    check_bounds(cfg, *_sizes(scenario, cfg))
     env = FormationEnv(scenario, cfg.env, cfg.n_envs)
-    check_bounds(cfg, env.N, env.obs_dim)
     lock = None
     if out is not None:
         out = cli.output_dir(out)
@@ -728,8 +734,7 @@ def main(argv=None) -> int:
 def _run(args) -> int:
     from formation_np.runtime import cli_default
     cfg, scenario = build_config(args)
-    probe = FormationEnv(scenario, cfg.env, 1)
-    check_bounds(cfg, probe.N, probe.obs_dim)           # before anything is created or allocated
+    check_bounds(cfg, *_sizes(scenario, cfg))           # before anything is created or allocated
     out = cli.output_dir(args.out)
     cli_default(args.blas_threads)
     print(f"training preset {args.preset!r} (seed {args.seed}) into {out}: "
