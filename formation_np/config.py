@@ -1,9 +1,9 @@
 """Every setting of the world and of the learner: frozen dataclasses with named presets.
 
 Each choice the paper leaves open (``chapters/paper.md``, open decisions 1-8) is a named field
-here, documented where it is declared. ``EnvConfig`` holds the world (robot model, time step, reward and observation);
-``TrainConfig`` (below) holds MADDPG and the training loop, with the paper's Table I as the
-``paper`` preset.
+here, documented where it is declared. ``EnvConfig`` holds the world (robot model, time step,
+reward and observation); ``TrainConfig`` (below) holds MADDPG and the training loop, with the
+paper's Table I as the ``paper`` preset.
 """
 from __future__ import annotations
 
