@@ -62,3 +62,39 @@ def test_bad_input():
     buf.add(o, a, r, o2, d)
     with pytest.raises(TypeError, match="rng"):
         buf.sample(2, 0)
+
+
+def test_state_round_trip_before_and_after_the_ring_wraps():
+    """state() keeps the filled part only; load_state() into a fresh buffer gives the same rows,
+    pointer and draws (what an exact resume needs)."""
+    for n_added in (3, 7, 12):
+        buf = ReplayBuffer(5, N, O, A, np.float64)
+        for start in range(0, n_added, 3):
+            buf.add(*batch(start, min(3, n_added - start)))
+        st = buf.state()
+        assert len(st["rows"]) == min(n_added, 5) and st["ptr"] == n_added % 5
+        other = ReplayBuffer(5, N, O, A, np.float64)
+        other.load_state(st["rows"], st["ptr"])
+        assert len(other) == len(buf) and other.ptr == buf.ptr
+        np.testing.assert_array_equal(other.rows[:len(buf)], buf.rows[:len(buf)])
+        for x, y in zip(buf.sample(9, np.random.default_rng(1)), other.sample(9, np.random.default_rng(1))):
+            np.testing.assert_array_equal(x, y)
+        other.add(*batch(100, 2))
+        buf.add(*batch(100, 2))
+        np.testing.assert_array_equal(other.rows, buf.rows)
+
+
+def test_load_state_refuses_what_does_not_fit():
+    buf = ReplayBuffer(5, N, O, A, np.float64)
+    buf.add(*batch(0, 3))
+    rows = buf.state()["rows"]
+    with pytest.raises(ValueError, match="rows must have shape"):
+        ReplayBuffer(5, N, O, A).load_state(rows[:, :-1], 3)
+    with pytest.raises(ValueError, match="rows must have shape"):
+        ReplayBuffer(2, N, O, A).load_state(rows, 1)
+    with pytest.raises(ValueError, match="ptr"):
+        ReplayBuffer(5, N, O, A).load_state(rows, 1)
+    bad = rows.copy()
+    bad[0, 0] = np.inf
+    with pytest.raises(ValueError, match="NaN or inf"):
+        ReplayBuffer(5, N, O, A).load_state(bad, 3)
