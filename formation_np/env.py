@@ -8,6 +8,13 @@ One step of every environment::
     reference estimates <- consensus step;  p^d_i by Eq. (15)
     r_i = -(|x_i - x^d_i| + |y_i - y^d_i|), or -10 if robot i collides (Eq. 16; rule: EnvConfig)
 
+Two settings change this for the ``horizon`` preset (``EnvConfig`` documents each):
+``action="velocity"`` reads a_i as a velocity set-point, v_max R(theta_ci) a_i, and applies the
+acceleration clip((q_set - q_i) / dt, -a_max, a_max) through the same Eq. (1); ``reward="progress"``
+pays k_p (||e_i,t|| - ||e_i,t+1||) - k_e ||e_i,t+1|| - k_a ||a_i||^2 - k_q ||dq_i / (a_max dt)||^2
+instead of -||e_i,t+1||_1 (a collision still gets -10); ``collision_ends_episode=False`` lets the
+episode run on after a collision (nothing is terminal then).
+
 An environment's episode ends when a robot collides or after ``episode_steps`` steps; ``step``
 returns the observations *before* any reset, and :meth:`FormationEnv.reset` with a mask starts
 the ended environments anew, so a training loop can store (s, a, r, s') first.
