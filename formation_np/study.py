@@ -26,10 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from formation_np import cli
-from formation_np.baselines import CONTROLLERS
-from formation_np.env import observation_slices
-from formation_np.evaluate import (EVAL_SECONDS, load_policy, metrics, random_starts, rollout,
-                                   shipped_checkpoint)
+from formation_np.baselines import CONTROLLERS, ReferenceFeedForward
+from formation_np.evaluate import (EVAL_SECONDS, evaluate_hard, load_policy, metrics, random_starts,
+                                   rollout, shipped_checkpoint, with_noise)
 from formation_np.scenario import Scenario, load_scenario, paper_scenario
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -37,37 +36,6 @@ SHAPES = ("line3", "v5", "hexagon6")
 GAMMAS = (0.001, 0.95, 0.99)
 KEYS = ("success_rate", "collision_rate", "final_error_mean", "min_pair_distance", "settling_time_mean",
         "final_error_max", "path_length_mean", "control_effort_mean")
-
-
-def with_noise(policy, n_agents: int, robot: str, rng: np.random.Generator, sense: float = 0.0,
-               act: float = 0.0):
-    """Wrap a policy with Gaussian sensing noise of std ``sense`` (m) on every observed position
-    (the error to the target and the relative positions) and actuation noise of std ``act``
-    (in units of a_max) on its output."""
-    sl = observation_slices(n_agents, "neighbours", robot)
-
-    def noisy(obs):
-        obs = obs.copy()
-        if sense:
-            for name in ("error", "rel_pos"):
-                obs[..., sl[name]] += sense * rng.standard_normal(obs[..., sl[name]].shape)
-        a = policy(obs)
-        if act:
-            a = np.clip(a + act * rng.standard_normal(a.shape), -1.0, 1.0)
-        return a
-
-    return noisy
-
-
-def controllers(env_cfg, learned=None) -> dict:
-    out = {} if learned is None else {"learned": learned}
-    out.update({name: make(env_cfg) for name, make in CONTROLLERS.items()})
-    return out
-
-
-def run(policy, scenario: Scenario, env_cfg, starts=None, headings=None) -> dict:
-    m = metrics(rollout(policy, scenario, env_cfg, int(round(EVAL_SECONDS / env_cfg.dt)), starts, headings))
-    return {k: m[k] for k in KEYS}
 
 
 def table(rows: list[dict], cols: list[str]) -> str:
@@ -95,6 +63,410 @@ def export_runs(full: Path, dst: Path) -> None:
             shutil.copyfile(d / "episodes.csv", dst / "gamma" / f"gamma{g}_episodes.csv")
 
 
+# ---- the controllers, each in its own world -------------------------------------------------
+#: baseline names (formation_np.baselines.CONTROLLERS); every other controller is learned
+BASELINES = tuple(CONTROLLERS)
+QUALITY = ("steady_speed_rms", "action_sign_flip_rate", "path_length_ratio")
+#: what a controller's row says when its policy file is missing
+NOT_SHIPPED = "not shipped"
+
+
+def learned_checkpoints(robot: str) -> dict:
+    """The shipped learned policies that drive ``robot``: {shipped name: checkpoint path}.
+    The unicycle has the paper-recipe policy (gamma = 0.001) and the ``horizon`` preset's; the
+    point robot only its paper-recipe policy. A path may not exist yet (see :func:`controllers`)."""
+    names = ("unicycle", "horizon") if robot == "unicycle" else ("point",)
+    return {name: shipped_checkpoint(name) for name in names}
+
+
+def learned_label(name: str, gamma: float) -> str:
+    """The study's name of a learned controller: its discount, and the preset if not the paper's
+    recipe ("learned γ=0.001", "learned horizon γ=0.9")."""
+    return f"learned γ={gamma:g}" if name in ("unicycle", "point") else f"learned {name} γ={gamma:g}"
+
+
+def _learned(robot: str) -> dict:
+    """{label: (policy, its checkpoint's EnvConfig)}, or (None, None) for a missing file."""
+    from formation_np.config import preset
+    out = {}
+    for name, path in learned_checkpoints(robot).items():
+        if Path(path).exists():
+            pol, cfg, _ = load_policy(path)
+            out[learned_label(name, cfg.gamma)] = (pol, cfg.env)
+        else:
+            out[learned_label(name, preset(name).gamma)] = (None, None)
+    return out
+
+
+def baselines(env_cfg, scenario: Scenario | None = None, feedforward: bool = True) -> dict:
+    """{name: (policy, world)} for the classical controllers in the world ``env_cfg`` with
+    ``action = "acceleration"`` (their interface). When ``scenario``'s reference moves and
+    ``feedforward`` is on, each gets the desired points' velocity fed forward (a fresh stateful
+    :class:`~formation_np.baselines.ReferenceFeedForward`: the entry serves one rollout)."""
+    cfg = env_cfg.replace(action="acceleration")
+    moving = scenario is not None and np.any(scenario.reference_velocity)
+    out = {}
+    for name, make in CONTROLLERS.items():
+        ff = ReferenceFeedForward(scenario, cfg.dt) if (moving and feedforward) else None
+        out[name] = (make(cfg, feedforward=ff), cfg)
+    return out
+
+
+def reference_env(robot: str):
+    """The world the random starts of ``robot`` are drawn in (the gamma = 0.001 policy's), so
+    every controller starts from the same positions and headings."""
+    return next(cfg for _, cfg in _learned(robot).values() if cfg is not None)
+
+
+def controllers(robot: str = "unicycle", scenario: Scenario | None = None, **changes) -> dict:
+    """Every controller of ``robot`` in its own world: {name: (policy, EnvConfig)}.
+
+    The learned policies run in the world of their checkpoint (the gamma = 0.001 policies with
+    the acceleration action, ``horizon`` with the velocity action); the baselines in the gamma =
+    0.001 policy's world with the acceleration action, and with velocity feed-forward when the
+    ``scenario``'s reference moves. ``changes`` (EnvConfig fields: the condition under test) are
+    applied to every world alike with ``EnvConfig.replace``. A learned policy that is not shipped
+    yet is (None, None)."""
+    learned = _learned(robot)
+    base_env = reference_env(robot)
+    out = {name: (pol, None if cfg is None else cfg.replace(**changes)) for name, (pol, cfg) in learned.items()}
+    out.update(baselines(base_env.replace(**changes), scenario))
+    return out
+
+
+def run(policy, scenario: Scenario, env_cfg, starts=None, headings=None) -> dict:
+    """The study's metrics (KEYS and QUALITY) of one batch of 40 s rollouts."""
+    m = metrics(rollout(policy, scenario, env_cfg, int(round(EVAL_SECONDS / env_cfg.dt)), starts, headings))
+    return {k: m[k] for k in KEYS + QUALITY}
+
+
+def _missing(name: str) -> str:
+    return f"{name} ({NOT_SHIPPED})"
+
+
+# ---- the sections: each returns its Markdown lines and its rows -----------------------------
+# A row is a dict of table cells plus "section" and "condition" (what was varied), which the
+# closing notes group by; metrics of a controller that is not shipped are absent ("—").
+def section_random(k: int, sc: Scenario) -> tuple[list, list]:
+    """a, b: the paper's start and k random starts (seed 0), both robot models, with the quality
+    metrics of the random starts."""
+    rows = []
+    for robot in ("unicycle", "point"):
+        p, th = random_starts(np.random.default_rng(0), k, sc, reference_env(robot))
+        for name, (pol, cfg) in controllers(robot).items():
+            row = {"section": "random", "condition": f"{robot}, random starts", "robot": robot,
+                   "controller": name}
+            if pol is None:
+                rows.append({**row, "controller": _missing(name)})
+                continue
+            a, b = run(pol, sc, cfg), run(pol, sc, cfg, p, th)
+            rows.append({**row, "paper: final error max": a["final_error_max"],
+                         "paper: min pair": a["min_pair_distance"], "success_rate": b["success_rate"],
+                         **{f"random: {c}": b[c] for c in KEYS[:5] + QUALITY}})
+    cols = (["robot", "controller", "paper: final error max", "paper: min pair"]
+            + [f"random: {c}" for c in KEYS[:5] + QUALITY])
+    md = ["## a, b. The paper's start and random starts", "",
+          "Quality over the second half of each random-start rollout (`formation_np.evaluate`): "
+          "`steady_speed_rms` (m/s, 0 at rest), `action_sign_flip_rate` (fraction of steps where an "
+          "action component changes sign: the learned γ = 0.001 policy's bang-bang chatter), "
+          "`path_length_ratio` (median path over the straight line). The velocity-action policy's "
+          "action is a velocity set-point, the others' an acceleration.", "",
+          table(rows, cols), ""]
+    return md, rows
+
+
+NOISE = ((0.0, 0.0), (0.02, 0.0), (0.05, 0.0), (0.0, 0.1), (0.05, 0.1))
+
+
+def section_noise(k: int, sc: Scenario, out: Path) -> tuple[list, list]:
+    """c: sensing noise on every observed position and actuation noise on the output (unicycle,
+    random starts); draws OUT/study_noise.png."""
+    import matplotlib.pyplot as plt
+    rows, curves = [], {}
+    ctrl = controllers("unicycle")
+    p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
+    for sense, act in NOISE:
+        for name, (pol, cfg) in ctrl.items():
+            row = {"section": "noise", "condition": f"sensing {sense} m, actuation {act}",
+                   "sensing sigma (m)": sense, "actuation sigma": act, "controller": name}
+            if pol is None:
+                rows.append({**row, "controller": _missing(name)})
+                continue
+            noisy = with_noise(pol, sc.n_agents, cfg.robot, np.random.default_rng(1), sense, act,
+                               observation=cfg.observation)
+            m = run(noisy, sc, cfg, p, th)
+            rows.append({**row, **m})
+            if act == 0.0:
+                curves.setdefault(name, []).append((sense, m["success_rate"]))
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for name, pts in curves.items():
+        ax.plot(*zip(*pts), "o-", label=name)
+    ax.set(xlabel="sensing noise sigma (m)", ylabel="success rate", title="Robustness to sensing noise")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "study_noise.png", dpi=100)
+    plt.close(fig)
+    md = ["## c. Sensing and actuation noise (unicycle, random starts)", "",
+          "Actuation noise is added to the policy's output (units of its full scale: a_max for an "
+          "acceleration, v_max for a velocity set-point).", "",
+          table(rows, ["sensing sigma (m)", "actuation sigma", "controller", "success_rate",
+                       "collision_rate", "final_error_mean", "min_pair_distance"]), ""]
+    return md, rows
+
+
+MOVING = ((0.1, 0.0, 0.0), (0.1, 0.05, 0.02))
+NO_FF = " (no feed-forward)"
+
+
+def section_moving(k: int) -> tuple[list, list]:
+    """d: a reference moving at constant velocity (unicycle, random starts). The baselines get
+    the desired point's velocity fed forward; their rows without it show the lag it removes."""
+    rows = []
+    p, th = random_starts(np.random.default_rng(0), k, paper_scenario(), reference_env("unicycle"))
+    for vel in MOVING:
+        moving = Scenario(reference_velocity=vel)
+        ctrl = controllers("unicycle", moving)
+        base_env = ctrl[BASELINES[0]][1]
+        ctrl.update({name + NO_FF: entry for name, entry in
+                     baselines(base_env, moving, feedforward=False).items()})
+        for name, (pol, cfg) in ctrl.items():
+            row = {"section": "moving", "condition": f"reference velocity {vel}",
+                   "reference velocity (m/s, m/s, rad/s)": str(vel), "controller": name}
+            if pol is None:
+                rows.append({**row, "controller": _missing(name)})
+                continue
+            rows.append({**row, **run(pol, moving, cfg, p, th)})
+    md = ["## d. A moving reference (random starts)", "",
+          "The reference moves at (v_x, v_y, ω). PD and ORCA get the desired point's velocity "
+          "v_d = R(-θ_c) v_xy + ω J f_i as feed-forward (`baselines.ReferenceFeedForward`; ORCA "
+          "prefers k_p e + v_d, PD applies k_p e + k_d (v_d - q)); the rows marked "
+          f"'{NO_FF.strip()}' steer on the error alone and lag by |v_d| / k_p (ORCA) or "
+          "k_d |v_d| / k_p (PD). The learned policies get no feed-forward: they were trained on a "
+          "static formation and see only the error.", "",
+          table(rows, ["reference velocity (m/s, m/s, rad/s)", "controller", "success_rate",
+                       "collision_rate", "final_error_mean", "min_pair_distance"]), ""]
+    return md, rows
+
+
+LINKS = ((0.0, 0), (0.3, 0), (0.6, 0), (0.0, 5), (0.3, 5))
+
+
+def section_links(k: int, sc: Scenario) -> tuple[list, list]:
+    """e: consensus from the robots' own initial estimates over intermittent and switching links."""
+    rows = []
+    p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
+    for drop, switch in LINKS:
+        ctrl = controllers("unicycle", initial_estimate="own", link_dropout=drop, switch_every=switch)
+        for name, (pol, cfg) in ctrl.items():
+            row = {"section": "links", "condition": f"link dropout {drop}, switch every {switch}",
+                   "link dropout": drop, "switch every (steps)": switch, "controller": name}
+            if pol is None:
+                rows.append({**row, "controller": _missing(name)})
+                continue
+            rows.append({**row, **run(pol, sc, cfg, p, th)})
+    md = ["## e. Consensus from the robots' own estimates over unreliable links (random starts)", "",
+          "Each robot starts estimating the reference at its own position and heading; robot 1 sees "
+          "the true reference.", "",
+          table(rows, ["link dropout", "switch every (steps)", "controller", "success_rate", "collision_rate",
+                       "final_error_mean", "min_pair_distance"]), ""]
+    return md, rows
+
+
+def section_hard(sc: Scenario, k: int = 20, seed: int = 0) -> tuple[list, list]:
+    """The hard suite (:mod:`formation_np.hard_starts`, k starts a family, seed ``seed``): success
+    per family and overall, for every controller of both robot models."""
+    from formation_np.hard_starts import FAMILIES
+    rows = []
+    for robot in ("unicycle", "point"):
+        for name, (pol, cfg) in controllers(robot).items():
+            row = {"section": "hard", "condition": f"{robot}, hard starts", "robot": robot,
+                   "controller": name}
+            if pol is None:
+                rows.append({**row, "controller": _missing(name)})
+                continue
+            h = evaluate_hard(pol, sc, cfg, int(round(EVAL_SECONDS / cfg.dt)), seed, k)
+            rows.append({**row, **{f: h["families"][f]["success_rate"] for f in FAMILIES},
+                         "worst family": min(FAMILIES, key=lambda f: h["families"][f]["success_rate"]),
+                         "success_rate": h["success_rate"], "collision_rate": h["collision_rate"],
+                         "min_pair_distance": h["min_pair_distance"]})
+    md = ["## Hard starts (`python -m formation_np.evaluate --scenario hard`)", "",
+          f"Success per family of `formation_np.hard_starts` ({k} starts a family, seed {seed}) and "
+          "overall.", "",
+          table(rows, ["robot", "controller", *FAMILIES, "success_rate", "collision_rate",
+                       "min_pair_distance"]), ""]
+    return md, rows
+
+
+def section_shapes(k: int, runs: Path, out: Path) -> tuple[list, list]:
+    """f: other N and shapes; the learned policy trained on each (if its run exists) in its own
+    world, the baselines in the unicycle acceleration world. Draws OUT/study_shape_*.png."""
+    import matplotlib.pyplot as plt
+
+    from formation_np import plots
+    base_env = reference_env("unicycle")
+    rows = []
+    for name in SHAPES:
+        shape = load_scenario(SCENARIO_DIR / f"{name}.json")
+        ps, ths = random_starts(np.random.default_rng(0), k, shape, base_env)
+        ckpt = runs / "shapes" / f"{name}.npz"
+        ctrl = {}
+        if ckpt.exists():
+            pol_s, cfg_s, _ = load_policy(ckpt)
+            ctrl["learned"] = (pol_s, cfg_s.env)
+        ctrl.update(baselines(base_env, shape))
+        for cname, (pol, cfg) in ctrl.items():
+            a, b = run(pol, shape, cfg), run(pol, shape, cfg, ps, ths)
+            rows.append({"section": "shapes", "condition": f"shape {name}",
+                         "shape": f"{name} (N={shape.n_agents})", "controller": cname,
+                         "own start: final error": a["final_error_max"], "own start: min pair": a["min_pair_distance"],
+                         "success_rate": b["success_rate"],
+                         "random: success_rate": b["success_rate"], "random: collision_rate": b["collision_rate"]})
+        if "learned" not in ctrl:
+            rows.append({"section": "shapes", "condition": f"shape {name}",
+                         "shape": f"{name} (N={shape.n_agents})", "controller": "learned (not trained)"})
+        shown = "learned" if "learned" in ctrl else "orca"
+        pol, cfg = ctrl[shown]                        # static reference: no feed-forward state
+        ro = rollout(pol, shape, cfg, int(round(EVAL_SECONDS / cfg.dt)))
+        sub = plots.trajectories(ro, title=f"{name}: {shown}")
+        sub.savefig(out / f"study_shape_{name}.png", dpi=90)
+        plt.close(sub)
+    md = ["## f. Other N and shapes (scenario files in `formation_np/scenarios/`)", "",
+          "A learned policy is trained per shape by `python -m formation_np.train --scenario FILE` "
+          "(the study's `--train`, γ = 0.001 unicycle preset); '—' marks a shape whose run is missing.", "",
+          table(rows, ["shape", "controller", "own start: final error", "own start: min pair",
+                       "random: success_rate", "random: collision_rate"]), ""]
+    return md, rows
+
+
+def section_gamma(k: int, sc: Scenario, runs: Path, out: Path) -> tuple[list, list]:
+    """The discount question: the exported gamma runs on the paper start and k random starts."""
+    import matplotlib.pyplot as plt
+
+    from formation_np import plots
+    from formation_np.train import episode_rewards
+    rows, curves = [], {}
+    for g in GAMMAS:
+        ckpt, log = runs / "gamma" / f"gamma{g}.npz", runs / "gamma" / f"gamma{g}_episodes.csv"
+        if not ckpt.exists():
+            rows.append({"gamma": g, "note": "not trained (run with --train)"})
+            continue
+        pol, cfg_g, _ = load_policy(ckpt)
+        p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
+        m = run(pol, sc, cfg_g.env, p, th)
+        a = run(pol, sc, cfg_g.env)
+        curves[f"gamma = {g}"] = [episode_rewards(log)]
+        rows.append({"gamma": g, "paper: final error max": a["final_error_max"], "paper: min pair": a["min_pair_distance"],
+                     **{f"random: {c}": m[c] for c in ("success_rate", "collision_rate", "final_error_mean")}})
+    if curves:
+        f2 = plots.learning_curve(curves, window=200)
+        f2.savefig(out / "study_gamma.png", dpi=100)
+        plt.close(f2)
+    md = ["## The discount question (unicycle preset, seed 0, 600k transitions each)", "",
+          table(rows, ["gamma", "paper: final error max", "paper: min pair", "random: success_rate",
+                       "random: collision_rate", "random: final_error_mean", "note"]), ""]
+    return md, rows
+
+
+# ---- the closing notes, computed from the rows ------------------------------------------------
+def _pct(x: float) -> str:
+    return f"{x:.0%}"
+
+
+def _by_condition(rows: list) -> dict:
+    """{condition: {controller: row}} of the rows that carry a success rate, in row order."""
+    out = {}
+    for r in rows:
+        if r.get("success_rate") is not None and "condition" in r:
+            out.setdefault(r["condition"], {})[r["controller"]] = r
+    return out
+
+
+def _best(group: dict) -> list:
+    """The controllers of one condition with the highest success (several on a tie)."""
+    top = max(r["success_rate"] for r in group.values())
+    return [c for c, r in group.items() if r["success_rate"] == top]
+
+
+def closing_notes(rows: list) -> list:
+    """The "where a classical controller wins" bullets, every claim computed from ``rows`` (the
+    rows of all sections): Markdown lines."""
+    lines = []
+    groups = {c: {n: r for n, r in g.items() if not n.endswith(NO_FF)}
+              for c, g in _by_condition(rows).items()}
+    # 1. each robot's random starts and hard starts
+    for sec in ("random", "hard"):
+        for cond, g in groups.items():
+            if next(iter(g.values()))["section"] != sec:
+                continue
+            rates = ", ".join(f"{n} {_pct(r['success_rate'])}" for n, r in g.items())
+            lines.append(f"- {cond}: success {rates}; best: **{' = '.join(_best(g))}**.")
+    hard = [r for r in rows if r.get("section") == "hard" and r.get("success_rate") is not None]
+    for r in hard:
+        if r["success_rate"] < 1.0:
+            lines.append(f"- Hard starts, {r['robot']}, {r['controller']}: its worst family is "
+                         f"`{r['worst family']}` ({_pct(r[r['worst family']])}).")
+    # 2. who is best how often
+    if groups:
+        wins = {}
+        for cond, g in groups.items():
+            for c in _best(g):
+                wins.setdefault(c, []).append(cond)
+        names = list(dict.fromkeys(n for g in groups.values() for n in g))   # in table order
+        top = max(names, key=lambda n: len(wins.get(n, [])))                 # a tie: the first
+        lost = [cond for cond in groups if cond not in wins.get(top, [])]
+        kind = "classical" if top in BASELINES else "learned"
+        claim = (f"- **{top}** ({kind}) has the highest success (ties included) in "
+                 f"{len(wins.get(top, []))} of {len(groups)} conditions")
+        lines.append(claim + (f"; not in: {'; '.join(lost)}." if lost else ": every condition measured."))
+        for n in names:
+            if n != top and wins.get(n):
+                lines.append(f"- {n} is best (ties included) in {len(wins[n])} of {len(groups)}: "
+                             f"{'; '.join(wins[n])}.")
+        losses = {}
+        for cond, g in groups.items():
+            low = min(r["success_rate"] for r in g.values())
+            for c, r in g.items():
+                if r["success_rate"] == low and len(g) > 1:
+                    losses.setdefault(c, []).append(cond)
+        if losses:
+            worst = max(losses, key=lambda n: len(losses[n]))
+            lines.append(f"- **{worst}** has the lowest success (ties included) in "
+                         f"{len(losses[worst])} of {len(groups)} conditions.")
+    # 3. the moving reference: what the feed-forward buys, and the lag without it
+    for cond, g in _by_condition([r for r in rows if r.get("section") == "moving"]).items():
+        parts = []
+        for b in BASELINES:
+            if b in g and b + NO_FF in g:
+                w, wo = g[b], g[b + NO_FF]
+                parts.append(f"{b} {_pct(wo['success_rate'])} → {_pct(w['success_rate'])} (mean final "
+                             f"error {wo['final_error_mean']:.3f} → {w['final_error_mean']:.3f} m)")
+        learned = [f"{n} {_pct(r['success_rate'])} ({r['final_error_mean']:.3f} m)" for n, r in g.items()
+                   if n not in BASELINES and not n.endswith(NO_FF)]
+        if parts:
+            lines.append(f"- Moving reference, {cond}: velocity feed-forward takes "
+                         + "; ".join(parts) + ". Learned, without feed-forward: " + ", ".join(learned) + ".")
+    # 4. sensing noise: each controller's success without noise and at the largest sensing noise
+    noise = [r for r in rows if r.get("section") == "noise" and r.get("success_rate") is not None
+             and r["actuation sigma"] == 0.0]
+    if noise:
+        hi = max(r["sensing sigma (m)"] for r in noise)
+        base = {r["controller"]: r["success_rate"] for r in noise if r["sensing sigma (m)"] == 0.0}
+        noisy = {r["controller"]: r["success_rate"] for r in noise if r["sensing sigma (m)"] == hi}
+        drop = {n: base[n] - noisy[n] for n in base if n in noisy}
+        most = max(drop, key=drop.get)
+        lines.append(f"- Sensing noise σ = {hi} m: success " + ", ".join(
+            f"{n} {_pct(base[n])} → {_pct(noisy[n])}" for n in drop) + f"; the most sensitive: **{most}**.")
+    # 5. shapes: the per-shape learned policy against the best baseline
+    for cond, g in _by_condition([r for r in rows if r.get("section") == "shapes"]).items():
+        b = max((n for n in g if n in BASELINES), key=lambda n: g[n]["success_rate"], default=None)
+        if "learned" in g and b is not None:
+            lines.append(f"- {cond.capitalize()}: the policy trained on it {_pct(g['learned']['success_rate'])}"
+                         f" (collisions {_pct(g['learned']['random: collision_rate'])}), {b} "
+                         f"{_pct(g[b]['success_rate'])}.")
+    return lines
+
+
 @cli.one_line_errors("python -m formation_np.study")
 def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog="python -m formation_np.study", description=__doc__,
@@ -109,88 +481,30 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=cli.positive_int, default=2)
     args = ap.parse_args(argv)
     import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
-    import matplotlib.pyplot as plt
 
-    from formation_np import plots
     from formation_np.ablation import run_all
-    from formation_np.train import episode_rewards
 
     out, runs = cli.output_dir(args.out), Path(args.runs)
     if args.train:
         cli.output_dir(runs, "--runs")
     out.mkdir(parents=True, exist_ok=True)
     k = 20 if args.quick else 100
-    rng = lambda: np.random.default_rng(0)
     sc = paper_scenario()
     md = ["# Beyond the paper: learned vs classical controllers",
           "", f"Written by `python -m formation_np.study{' --quick' if args.quick else ''}` from the shipped "
           f"policies and the study's exported runs in `{runs}` (remade by `--train`). "
-          f"Random starts: {k}, seed 0. Success: all robots within 0.1 m at 40 s, no pair below 0.4 m.", ""]
-    summary = {}
-
-    # a, b: paper start and random starts, both robot models
+          f"Random starts: {k}, seed 0, the same for every controller. Success: all robots within "
+          "0.1 m at 40 s, no pair below 0.4 m. Every controller runs in its own world: a learned "
+          "policy in its checkpoint's (the γ = 0.001 policies: acceleration action; `horizon`: "
+          "velocity action), PD and ORCA with the acceleration action; each condition changes "
+          f"every world alike. A policy marked '{NOT_SHIPPED}' has no file in "
+          "`formation_np/weights` yet.", ""]
     rows = []
-    for robot in ("unicycle", "point"):
-        learned, cfg, _ = load_policy(shipped_checkpoint(robot))
-        p, th = random_starts(rng(), k, sc, cfg.env)
-        paper_cfg = cfg.env
-        for name, pol in controllers(cfg.env, learned).items():
-            a = run(pol, sc, paper_cfg)
-            b = run(pol, sc, cfg.env, p, th)
-            rows.append({"robot": robot, "controller": name, "paper: final error max": a["final_error_max"],
-                         "paper: min pair": a["min_pair_distance"], **{f"random: {c}": b[c] for c in KEYS[:5]}})
-            summary[(robot, name)] = b
-    md += ["## a, b. The paper's start and random starts", "",
-           table(rows, ["robot", "controller", "paper: final error max", "paper: min pair"]
-                 + [f"random: {c}" for c in KEYS[:5]]), ""]
-
-    # c: noise (unicycle)
-    learned, cfg, _ = load_policy(shipped_checkpoint("unicycle"))
-    env_cfg = cfg.env
-    p, th = random_starts(rng(), k, sc, env_cfg)
-    rows, curves = [], {}
-    for sense, act in ((0.0, 0.0), (0.02, 0.0), (0.05, 0.0), (0.0, 0.1), (0.05, 0.1)):
-        for name, pol in controllers(env_cfg, learned).items():
-            m = run(with_noise(pol, 4, "unicycle", np.random.default_rng(1), sense, act), sc, env_cfg, p, th)
-            rows.append({"sensing sigma (m)": sense, "actuation sigma": act, "controller": name, **m})
-            if act == 0.0:
-                curves.setdefault(name, []).append((sense, m["success_rate"]))
-    md += ["## c. Sensing and actuation noise (unicycle, random starts)", "",
-           table(rows, ["sensing sigma (m)", "actuation sigma", "controller", "success_rate", "collision_rate",
-                        "final_error_mean", "min_pair_distance"]), ""]
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for name, pts in curves.items():
-        ax.plot(*zip(*pts), "o-", label=name)
-    ax.set(xlabel="sensing noise sigma (m)", ylabel="success rate", title="Robustness to sensing noise")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "study_noise.png", dpi=100)
-    plt.close(fig)
-
-    # d: moving reference
-    rows = []
-    for vel in ((0.1, 0.0, 0.0), (0.1, 0.05, 0.02)):
-        moving = Scenario(reference_velocity=vel)
-        for name, pol in controllers(env_cfg, learned).items():
-            rows.append({"reference velocity (m/s, m/s, rad/s)": str(vel), "controller": name,
-                         **run(pol, moving, env_cfg, p, th)})
-    md += ["## d. A moving reference (random starts)", "",
-           table(rows, ["reference velocity (m/s, m/s, rad/s)", "controller", "success_rate",
-                        "collision_rate", "final_error_mean", "min_pair_distance"]), ""]
-
-    # e: consensus over intermittent and switching links
-    rows = []
-    for drop, switch in ((0.0, 0), (0.3, 0), (0.6, 0), (0.0, 5), (0.3, 5)):
-        c = env_cfg.replace(initial_estimate="own", link_dropout=drop, switch_every=switch)
-        for name, pol in controllers(c, learned).items():
-            rows.append({"link dropout": drop, "switch every (steps)": switch, "controller": name,
-                         **run(pol, sc, c, p, th)})
-    md += ["## e. Consensus from the robots' own estimates over unreliable links (random starts)", "",
-           "Each robot starts estimating the reference at its own position and heading; robot 1 sees "
-           "the true reference.", "",
-           table(rows, ["link dropout", "switch every (steps)", "controller", "success_rate", "collision_rate",
-                        "final_error_mean", "min_pair_distance"]), ""]
+    for section in (lambda: section_random(k, sc), lambda: section_noise(k, sc, out),
+                    lambda: section_moving(k), lambda: section_links(k, sc)):
+        lines, r = section()
+        md += lines
+        rows += r
 
     # f: other N and shapes, and the discount question: training runs
     shape_variants = {name: ["--scenario", str(SCENARIO_DIR / f"{name}.json")] for name in SHAPES}
@@ -200,84 +514,18 @@ def main(argv=None) -> int:
         run_all("unicycle", [0], 600_000, args.jobs, full / "gamma", gamma_variants)
         run_all("unicycle", [0], 300_000, args.jobs, full / "shapes", shape_variants)
         export_runs(full, runs)
-    rows = []
-    fig, axes = plt.subplots(1, len(SHAPES), figsize=(5 * len(SHAPES), 5))
-    for ax_i, name in enumerate(SHAPES):
-        shape = load_scenario(SCENARIO_DIR / f"{name}.json")
-        ckpt = runs / "shapes" / f"{name}.npz"
-        learned_s = None
-        if ckpt.exists():
-            learned_s, cfg_s, _ = load_policy(ckpt)
-        ps, ths = random_starts(rng(), k, shape, env_cfg)
-        for cname, pol in controllers(env_cfg, learned_s).items():
-            a = run(pol, shape, env_cfg)
-            b = run(pol, shape, env_cfg, ps, ths)
-            rows.append({"shape": f"{name} (N={shape.n_agents})", "controller": cname,
-                         "own start: final error": a["final_error_max"], "own start: min pair": a["min_pair_distance"],
-                         "random: success_rate": b["success_rate"], "random: collision_rate": b["collision_rate"]})
-        if learned_s is None:
-            rows.append({"shape": f"{name} (N={shape.n_agents})", "controller": "learned",
-                         "own start: final error": None, "random: success_rate": None})
-        pol = learned_s or CONTROLLERS["orca"](env_cfg)
-        ro = rollout(pol, shape, env_cfg, int(round(EVAL_SECONDS / env_cfg.dt)))
-        sub = plots.trajectories(ro, title=f"{name}: {'learned' if learned_s else 'orca'}")
-        sub.savefig(out / f"study_shape_{name}.png", dpi=90)
-        plt.close(sub)
-    plt.close(fig)
-    md += ["## f. Other N and shapes (scenario files in `formation_np/scenarios/`)", "",
-           "A learned policy is trained per shape by `python -m formation_np.train --scenario FILE` "
-           "(the study's `--train`); '—' marks a shape whose run is missing.", "",
-           table(rows, ["shape", "controller", "own start: final error", "own start: min pair",
-                        "random: success_rate", "random: collision_rate"]), ""]
+    for section in (lambda: section_shapes(k, runs, out), lambda: section_hard(sc),
+                    lambda: section_gamma(k, sc, runs, out)):
+        lines, r = section()
+        md += lines
+        rows += r
 
-    # the discount question
-    rows, curves = [], {}
-    for g in GAMMAS:
-        ckpt, log = runs / "gamma" / f"gamma{g}.npz", runs / "gamma" / f"gamma{g}_episodes.csv"
-        if not ckpt.exists():
-            rows.append({"gamma": g, "note": "not trained (run with --train)"})
-            continue
-        pol, cfg_g, _ = load_policy(ckpt)
-        m = run(pol, sc, env_cfg, p, th)
-        a = run(pol, sc, env_cfg)
-        curves[f"gamma = {g}"] = [episode_rewards(log)]
-        rows.append({"gamma": g, "paper: final error max": a["final_error_max"], "paper: min pair": a["min_pair_distance"],
-                     **{f"random: {c}": m[c] for c in ("success_rate", "collision_rate", "final_error_mean")}})
-    if curves:
-        f2 = plots.learning_curve(curves, window=200)
-        f2.savefig(out / "study_gamma.png", dpi=100)
-        plt.close(f2)
-    md += ["## The discount question (unicycle preset, seed 0, 600k transitions each)", "",
-           table(rows, ["gamma", "paper: final error max", "paper: min pair", "random: success_rate",
-                        "random: collision_rate", "random: final_error_mean", "note"]), ""]
-
-    # where a classical controller wins, in plain words
-    lines = ["## Where a classical controller wins", ""]
-    for robot in ("unicycle", "point"):
-        s = {name: summary[(robot, name)]["success_rate"] for name in ("learned", "pd_potential", "orca")}
-        best = max(s, key=s.get)
-        lines.append(f"- {robot}, random starts: success learned {s['learned']:.0%}, PD + potentials "
-                     f"{s['pd_potential']:.0%}, ORCA {s['orca']:.0%}; best: **{best}**.")
-    lines += [
-        "- **ORCA wins** from the paper's start and from random starts on both robot models, under "
-        "sensing and actuation noise, over unreliable links and for every other shape, with no "
-        "training at all. PD + potentials is the weakest: symmetric crossings stall or collide.",
-        "- **The learned policy wins with a moving reference** (section d) — but only because these "
-        "baselines steer with v_pref = k_p e and feed no reference velocity forward, so they lag by "
-        "v / k_p = 0.1 m, exactly the success tolerance; a classical tracking law with feed-forward "
-        "would remove that lag. The learned policy, trained on a static formation, keeps its "
-        "error below 0.06 m on average.",
-        "- The learned policy is the most sensitive to sensing noise it never saw in training "
-        "(success falls to about half at sigma = 0.05 m, mostly by ending just outside 0.1 m), and "
-        "the per-shape policies trained for 300k transitions learn the 3-robot line, only partly "
-        "the 5-robot V, and not the 6-robot hexagon (every episode collides): more robots need "
-        "longer training or a better recipe.",
-    ]
-    md += lines + [""]
+    md += ["## Where a classical controller wins", "",
+           "Computed from the tables above (success rates; 'best' counts ties).", ""]
+    md += closing_notes(rows) + [""]
     (out / "study.md").write_text("\n".join(md))
     print(out / "study.md")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,16 +1,123 @@
-"""The study command writes its tables and figures (quick mode, evaluation only)."""
-from formation_np.study import main, with_noise
+"""The study command: its tables and figures (quick mode, evaluation only), each controller in
+its own world, and closing notes that follow the numbers."""
 import numpy as np
+import pytest
+
+from formation_np import study
+from formation_np.study import main, with_noise
 
 
-def test_study_quick_writes_tables(tmp_path):
+@pytest.fixture
+def horizon_shipped(tmp_path, monkeypatch):
+    """A stand-in for the shipped horizon policy (untrained weights, the horizon preset's
+    configuration), so the study's horizon rows are exercised before the real file exists."""
+    from formation_np import checkpoint
+    from formation_np.config import preset
+    from formation_np.env import FormationEnv
+    from formation_np.maddpg import MADDPG
+    cfg = preset("horizon")
+    obs_dim = FormationEnv(config=cfg.env).obs_dim
+    agent = MADDPG(4, obs_dim, 2, cfg, np.random.default_rng(0))
+    path = checkpoint.save(tmp_path / "horizon.npz", agent.arrays(), cfg, {"n_agents": 4, "obs_dim": obs_dim})
+    real = study.learned_checkpoints
+    monkeypatch.setattr(study, "learned_checkpoints",
+                        lambda robot: {**real(robot), **({"horizon": path} if robot == "unicycle" else {})})
+    return path
+
+
+def test_study_quick_writes_tables(tmp_path, monkeypatch):
+    real_hard = study.section_hard
+    monkeypatch.setattr(study, "section_hard", lambda sc: real_hard(sc, k=2))    # seconds, not 20
+    monkeypatch.setattr(study, "learned_checkpoints",                            # as before horizon ships
+                        lambda robot: {"unicycle": study.shipped_checkpoint("unicycle"),
+                                       "horizon": tmp_path / "absent.npz"} if robot == "unicycle"
+                        else {"point": study.shipped_checkpoint("point")})
     assert main(["--quick", "--out", str(tmp_path), "--runs", str(tmp_path / "none")]) == 0
     md = (tmp_path / "study.md").read_text()
-    for section in ("## a, b.", "## c.", "## d.", "## e.", "## f.", "## The discount question",
+    for section in ("## a, b.", "## c.", "## d.", "## e.", "## f.", "## Hard starts", "## The discount question",
                     "## Where a classical controller wins"):
         assert section in md
     assert "not trained" in md          # no runs in the empty folder: said, not faked
+    assert "learned horizon γ=0.9 (not shipped) | — |" in md
+    for col in ("steady_speed_rms", "action_sign_flip_rate", "path_length_ratio", "antipodal", "permuted_targets"):
+        assert col in md
+    assert "orca (no feed-forward)" in md
     assert (tmp_path / "study_noise.png").stat().st_size > 5000
+
+
+def test_controllers_run_in_their_own_worlds(horizon_shipped):
+    from formation_np.scenario import Scenario
+    ctrl = study.controllers("unicycle", link_dropout=0.3)
+    assert set(ctrl) == {"learned γ=0.001", "learned horizon γ=0.9", "pd_potential", "orca"}
+    actions = {name: cfg.action for name, (_, cfg) in ctrl.items()}
+    assert actions == {"learned γ=0.001": "acceleration", "learned horizon γ=0.9": "velocity",
+                       "pd_potential": "acceleration", "orca": "acceleration"}
+    assert {cfg.link_dropout for _, cfg in ctrl.values()} == {0.3}     # the condition, in every world
+    assert ctrl["learned horizon γ=0.9"][1].reward == "progress"      # the checkpoint's own world
+    assert list(study.controllers("point")) == ["learned γ=0.001", "pd_potential", "orca"]
+    # a moving reference: the baselines get the desired point's velocity fed forward
+    from formation_np.env import observation_slices
+    obs = np.zeros((1, 4, 20))                                         # every robot on target, at rest,
+    obs[..., observation_slices(4)["rel_pos"]] = 5.0                   # the others far away
+    moving = study.controllers("unicycle", Scenario(reference_velocity=(0.1, 0.0, 0.0)))
+    still = study.controllers("unicycle", Scenario())
+    for name in ("orca", "pd_potential"):
+        np.testing.assert_allclose(still[name][0](obs), 0.0)
+        a = moving[name][0](obs)
+        assert np.all(a[..., 0] > 0) and np.allclose(a[..., 1], 0.0), (name, a)
+
+
+def test_rows_of_a_missing_policy_are_marked(tmp_path, monkeypatch):
+    monkeypatch.setattr(study, "learned_checkpoints", lambda robot: {
+        "unicycle": study.shipped_checkpoint("unicycle"), "horizon": tmp_path / "absent.npz"})
+    ctrl = study.controllers("unicycle")
+    assert ctrl["learned horizon γ=0.9"] == (None, None)
+    _, rows = study.section_links(2, study.paper_scenario())
+    missing = [r for r in rows if "not shipped" in r["controller"]]
+    assert len(missing) == len(study.LINKS) and all("success_rate" not in r for r in missing)
+
+
+def _row(section, cond, ctrl, success, **extra):
+    return {"section": section, "condition": cond, "controller": ctrl, "success_rate": success, **extra}
+
+
+def test_closing_notes_follow_the_numbers():
+    rows = [_row("random", "unicycle, random starts", "learned γ=0.001", 0.9),
+            _row("random", "unicycle, random starts", "orca", 1.0),
+            _row("random", "unicycle, random starts", "pd_potential", 0.7),
+            _row("links", "link dropout 0.6", "learned γ=0.001", 1.0),
+            _row("links", "link dropout 0.6", "orca", 0.8),
+            _row("links", "link dropout 0.6", "pd_potential", 0.5),
+            _row("shapes", "shape v5", "orca", 1.0),
+            _row("shapes", "shape v5", "pd_potential", 0.6)]
+    text = "\n".join(study.closing_notes(rows))
+    assert "best: **orca**" in text
+    assert "**orca** (classical) has the highest success (ties included) in 2 of 3 conditions; " \
+           "not in: link dropout 0.6." in text
+    assert "learned γ=0.001 is best (ties included) in 1 of 3: link dropout 0.6." in text
+    assert "**pd_potential** has the lowest success (ties included) in 3 of 3" in text
+    # the numbers turn: so do the claims
+    rows[1]["success_rate"] = 0.8                      # orca, random starts: now below learned
+    text = "\n".join(study.closing_notes(rows))
+    assert "**learned γ=0.001** (learned) has the highest success (ties included) in 2 of 3 " \
+           "conditions; not in: shape v5." in text
+    assert "best: **learned γ=0.001**." in text
+    assert "orca is best (ties included) in 1 of 3: shape v5." in text
+
+
+def test_closing_notes_on_feedforward_and_noise():
+    cond = "reference velocity (0.1, 0.0, 0.0)"
+    rows = [_row("moving", cond, "orca", 1.0, final_error_mean=0.001),
+            _row("moving", cond, "orca (no feed-forward)", 0.0, final_error_mean=0.1),
+            _row("moving", cond, "learned γ=0.001", 0.9, final_error_mean=0.05)]
+    for sense, s_l, s_o in ((0.0, 0.95, 1.0), (0.05, 0.5, 0.9)):
+        rows += [_row("noise", f"sensing {sense}", "learned γ=0.001", s_l, **{"sensing sigma (m)": sense,
+                                                                              "actuation sigma": 0.0}),
+                 _row("noise", f"sensing {sense}", "orca", s_o, **{"sensing sigma (m)": sense, "actuation sigma": 0.0})]
+    text = "\n".join(study.closing_notes(rows))
+    assert "orca 0% → 100% (mean final error 0.100 → 0.001 m)" in text
+    assert "learned γ=0.001 95% → 50%, orca 100% → 90%; the most sensitive: **learned γ=0.001**" in text
+    assert "orca (no feed-forward)" not in text.split("Moving reference")[0]   # not a controller of its own
 
 
 def test_noise_wrapper_changes_only_positions():
