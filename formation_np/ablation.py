@@ -80,6 +80,8 @@ def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants
                 continue
             cmd = [sys.executable, "-m", "formation_np.train", "--preset", preset, "--seed", str(seed),
                    "--out", str(d), "--transitions", str(transitions), *flags]
+            if (d / "resume.npz").exists():           # an interrupted run continues where it stopped
+                cmd.append("--resume")
             todo.append((d, cmd))
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     running = []

@@ -31,7 +31,8 @@ targets and Adam moments, every counter, the random generators, the state of eve
 observations) and the replay buffer's filled part, so a run stopped and resumed ends with
 bit-identical weights to the run that was never stopped. The replay is the large part: 704 bytes a
 transition at the default (unicycle) settings, 422 MB after the 600k transitions of the default
-preset. ``--save-replay auto`` (the default) saves it only when the whole buffer
+preset, written uncompressed in about 0.35 s per 100k transitions (measured; deflate took 15x
+longer for a 10 % smaller file). ``--save-replay auto`` (the default) saves it only when the whole buffer
 (``buffer_size`` transitions) fits ``REPLAY_AUTO_BYTES`` = 256 MiB (e.g. ``smoke``, or
 ``--set buffer_size=300000`` for the default robot); ``always`` saves it anyway; ``never`` does
 not. **Without the replay, a resumed run is not exact**: the buffer starts empty and is refilled
@@ -334,7 +335,9 @@ def save_state(path: Path, agent: MADDPG, cfg: TrainConfig, env: FormationEnv, b
                        "env_generators": gens, "best": res.best, "first_success": res.first_success,
                        "last": loop.last, "n_envs": env.B, "replay_saved": bool(with_replay),
                        "replay_ptr": rep["ptr"], "replay_size": len(buf)})
-    return checkpoint.save(path, arrays, cfg, meta)
+    # uncompressed: trained floats barely compress (70 MB -> 64 MB for 100k unicycle transitions)
+    # and deflating them took 5.2 s against 0.34 s
+    return checkpoint.save(path, arrays, cfg, meta, compress=False)
 
 
 def _config_differences(a: TrainConfig, b: TrainConfig) -> list:
