@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_np.cli import finite_or_none
+from formation_np.cli import check_memory, finite_or_none
 from formation_np.config import EnvConfig, TrainConfig
 
 FORMAT_VERSION = 1
@@ -209,6 +209,9 @@ def _load(z: zipfile.ZipFile, path: Path, extra: dict):
     specs = {}
     if "n_agents" in meta and "obs_dim" in meta:
         shapes = learner_shapes(config, meta["n_agents"], meta["obs_dim"])
+        # the learner this file describes is built before its arrays go in: bound its memory
+        numbers = sum(int(np.prod(v, dtype=object)) for v in shapes.values())
+        check_memory(2 * numbers * np.dtype(config.dtype).itemsize, f"checkpoint {path}'s learner")
     else:       # no sizes to check against: the shapes are checked when the arrays are loaded
         shapes = {f"{n}.{p}": (None, None) if k == "f" else () for n in NETWORKS
                   for p, k in _LEARNER_KINDS.items()}

@@ -135,3 +135,10 @@ def test_save_writes_strict_json_and_clean_temporaries(tmp_path, agent):
     stale = tmp_path / ".s.npz.123.abcd.tmp.npz"
     stale.write_bytes(b"partial")
     assert checkpoint.clean_temporaries(tmp_path) == [stale] and not stale.exists() and p.exists()
+
+
+def test_a_learner_too_large_to_build_is_refused_before_anything_is_read(tmp_path, good):
+    path = rewrite(good, tmp_path / "huge.npz",
+                   change={"meta_json": np.array(json.dumps({"n_agents": 256, "obs_dim": 4000}))})
+    with pytest.raises(ValueError, match="GiB"):
+        checkpoint.load(path)
