@@ -148,6 +148,11 @@ class EnvConfig:
             raise ValueError(f"switch_every must be an integer >= 0, got {self.switch_every!r}")
         if self.random_min_separation < 0:
             raise ValueError("random_min_separation must be >= 0 m")
+        # upper bounds: beyond them the numbers mean nothing (a 40 s evaluation of < 4 steps,
+        # starts beyond any formation) or the work explodes (substeps per control step)
+        for name, high in (("dt", 10.0), ("random_half_width", 1e4), ("substeps", 1000)):
+            if getattr(self, name) > high:
+                raise ValueError(f"{name} must be at most {high:g}, got {getattr(self, name)!r}")
         for name in ("leaders",):
             if any(k < 0 for k in getattr(self, name)):
                 raise ValueError(f"{name} must be robot indices >= 0, got {getattr(self, name)!r}")

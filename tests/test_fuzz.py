@@ -184,7 +184,8 @@ def test_set_values_that_fit_mean_what_they_say(item, want):
 @pytest.mark.parametrize("item", ["warmup=-1", "noise_decay=-5", "action_reg=-0.1", "grad_clip=0",
                                   "env.dt=1e-9", "env.dt=inf", "env.a_max=inf", "env.off_axle=1e999",
                                   "batch_size=20000", "hidden=[100000,100000]", "env.leaders=[-1]",
-                                  "eval_random_starts=100000000", "n_envs=0", "entropy_weight=-1"])
+                                  "eval_random_starts=100000000", "n_envs=0", "entropy_weight=-1",
+                                  "env.dt=1e300", "env.random_half_width=1e300", "env.substeps=1000000000"])
 def test_settings_out_of_range_or_beyond_the_bounds_are_refused(tmp_path, item):
     assert_refused(train.main, ["--preset", "smoke", "--set", item, "--out", str(tmp_path / "o")],
                    item.split("=")[0].split(".")[-1] if "hidden" not in item and "1e-9" not in item else "bound")
