@@ -12,7 +12,6 @@ error |mu^_i^j - mu_j|, and writes a JSON summary. Runs already finished in ``--
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys

@@ -9,7 +9,6 @@ import io
 import json
 import math
 import os
-import zipfile
 from dataclasses import fields
 
 import numpy as np
