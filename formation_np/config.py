@@ -99,6 +99,11 @@ class EnvConfig:
     """Random starts are uniform in [-w, w]^2, m."""
     random_min_separation: float = 0.8
     """Smallest distance between two robots at a random start, m."""
+    close_pair_prob: float = 0.0
+    """Fraction of the random training starts in which one robot is moved next to another, 0.45-0.6
+    m away in a random direction (``env.close_pair``): the paper's start has such a pair (robots 2
+    and 4, 0.49 m apart), random starts (pairs >= ``random_min_separation``) never do, and the
+    policy otherwise meets it only in the paper's orientation. Evaluation starts are unchanged."""
     random_headings: bool = True
     """Draw every initial heading uniformly in [-pi, pi) at reset (the unicycle then learns to
     turn); False keeps the scenario's headings."""
@@ -140,6 +145,8 @@ class EnvConfig:
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not 0.0 <= self.close_pair_prob <= 1.0:
+            raise ValueError(f"close_pair_prob must lie in [0, 1], got {self.close_pair_prob}")
         if not 0.0 <= self.random_start_prob <= 1.0:
             raise ValueError(f"random_start_prob must lie in [0, 1], got {self.random_start_prob}")
         if not 0.0 <= self.link_dropout < 1.0:

@@ -90,6 +90,27 @@ def nearest_distances(p: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.sqrt(d2.min(1)).T)
 
 
+#: the distances (m) at which ``close_pair`` puts one robot next to another: like robots 2 and 4
+#: of the paper's start (0.49 m), inside the safe distance of Eq. (16)
+CLOSE_PAIR = (0.45, 0.6)
+
+
+def close_pair(rng: np.random.Generator, p: np.ndarray, half_width: float, max_tries: int = 100) -> np.ndarray:
+    """A copy of one start p (N, 2) with a random robot moved next to another, at a distance in
+    ``CLOSE_PAIR`` in a random direction, every other pair staying at least that far apart:
+    the situation of the paper's start (a pair inside the safe distance) in any orientation."""
+    N = len(p)
+    for _ in range(max_tries):
+        i, j = rng.choice(N, 2, replace=False)
+        ang = rng.uniform(-np.pi, np.pi)
+        q = p.copy()
+        q[j] = p[i] + rng.uniform(*CLOSE_PAIR) * np.array([np.cos(ang), np.sin(ang)])
+        d = np.linalg.norm(q[:, None] - q[None], axis=-1) + np.eye(N) * 1e9
+        if np.all(np.abs(q[j]) <= half_width) and d.min() >= CLOSE_PAIR[0]:
+            return q
+    return p
+
+
 def observation_map(n_agents: int, observation: str = "neighbours", robot: str = "unicycle") -> np.ndarray:
     """The linear part of the observation (the module docstring's table without the rotation).
 
@@ -200,6 +221,10 @@ class FormationEnv:
         if rand.any():
             p[rand] = random_positions(rng, int(rand.sum()), self.N, cfg.random_half_width,
                                        cfg.random_min_separation)
+            if cfg.close_pair_prob:
+                close = np.flatnonzero(rand)[rng.random(int(rand.sum())) < cfg.close_pair_prob]
+                for b in close:
+                    p[b] = close_pair(rng, p[b], cfg.random_half_width)
         if cfg.random_headings:
             theta = rng.uniform(-np.pi, np.pi, (k, self.N))
         else:
