@@ -1,6 +1,6 @@
 """Figure functions: data in, matplotlib Figure out (the CLI and the chapters save them).
 
-Each function draws one of the paper's figures (PAPER.md §5) from a
+Each function draws one of the paper's figures (chapters/paper.md, "Figures") from a
 :class:`~formation_np.evaluate.Rollout` or a training log; none reads files or trains.
 Robots are labelled robot1..robot4 as in the paper.
 """

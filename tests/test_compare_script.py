@@ -1,5 +1,5 @@
 """benchmarks/compare.py (the side-by-side comparison): its argument checks and output parsing.
-A full run needs ../shared/bench and a torch environment, so it is a documented command, not a test."""
+A full run needs the PyTorch reference scripts (outside this repository) and a torch environment, so it is a documented command, not a test."""
 import importlib.util
 import subprocess
 import sys
