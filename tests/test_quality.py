@@ -154,3 +154,20 @@ def test_evaluate_hard_json_has_every_family(capsys):
     assert set(out["families"]) == set(FAMILIES)
     assert all(f["episodes"] == 2 for f in out["families"].values()) and out["episodes"] == 2 * len(FAMILIES)
     assert 0.0 <= out["success_rate"] <= 1.0
+
+
+def test_close_pair_starts_put_one_pair_inside_the_safe_distance_and_no_closer():
+    from formation_np.env import CLOSE_PAIR, close_pair, nearest_distances
+    rng = np.random.default_rng(0)
+    from formation_np.scenario import random_positions
+    p = random_positions(rng, 50, 4, 2.5, 0.8)
+    q = np.array([close_pair(rng, x, 2.5) for x in p])
+    d = nearest_distances(q)
+    assert np.all(d.min(1) >= CLOSE_PAIR[0]) and np.all(d.min(1) <= CLOSE_PAIR[1])
+    assert np.all(np.abs(q) <= 2.5)
+    assert (np.abs(q - p) > 0).any(-1).sum(1).max() == 1          # exactly one robot moved
+    # in the env: only training resets, and only as often as asked
+    env = FormationEnv(None, EnvConfig(random_start_prob=1.0, close_pair_prob=0.5), 400)
+    env.reset(np.random.default_rng(1))
+    frac = (nearest_distances(env.p).min(1) < 0.8).mean()
+    assert 0.4 < frac < 0.6
