@@ -2,19 +2,32 @@
 
 ``python -m formation_np.study [--quick] [--out figures] [--train] [--jobs 2]``
 
-Writes ``OUT/study.md`` (the tables) and ``OUT/study_*.png``. Controllers: the shipped learned
-policy, :func:`~formation_np.baselines.pd_potential` and :func:`~formation_np.baselines.orca`,
-all through the same environment and metrics (success: every robot within 0.1 m at 40 s, no
-pair ever below 0.4 m). Conditions:
+Writes ``OUT/study.md`` (the tables) and ``OUT/study_*.png``. Controllers (:func:`controllers`):
+the shipped learned policies (gamma = 0.001, the paper's recipe, for each robot model; the
+``horizon`` preset's for the unicycle, its rows marked "not shipped" while
+``formation_np/weights/horizon.npz`` is missing), :func:`~formation_np.baselines.pd_potential`
+and :func:`~formation_np.baselines.orca`, all through the same environment and metrics
+(success: every robot within 0.1 m at 40 s, no pair ever below 0.4 m). Each runs in its own
+world: a learned policy in its checkpoint's ``EnvConfig`` (``horizon`` outputs a velocity
+set-point, the others an acceleration), the baselines with ``action="acceleration"``; a
+condition changes every world alike, and every controller starts from the same random starts.
+Conditions:
 
-a. the paper's start;  b. random starts;  c. sensing noise on every position a robot observes
+a. the paper's start;  b. random starts, with the quality metrics (steady_speed_rms,
+action_sign_flip_rate, path_length_ratio);  c. sensing noise on every position a robot observes
 (sigma = 0, 0.02, 0.05 m) and actuation noise;  d. a moving reference (the formation travels
 and turns);  e. consensus from each robot's own initial estimate over intermittent (link
 dropout) and switching communication graphs;  f. other N and shapes from the scenario files in
-``formation_np/scenarios`` (a learned policy trained for each with ``--train``);
+``formation_np/scenarios`` (a learned policy trained for each with ``--train``);  the hard
+starts of :mod:`formation_np.hard_starts` (``evaluate_hard``, 20 starts a family, seed 0);
 and the discount question: learning curves and metrics for gamma = 0.001, 0.95, 0.99 on the
 same seed (``--train`` runs them into ``OUT/study_train_runs``; otherwise the exported runs in
 ``--runs`` are used).
+
+With a moving reference (d) the baselines get the desired point's velocity as feed-forward
+(:class:`~formation_np.baselines.ReferenceFeedForward`), and rows without it show the lag it
+removes. The closing notes ("Where a classical controller wins") are computed from the rows
+(:func:`closing_notes`), not written by hand.
 """
 from __future__ import annotations
 
@@ -115,7 +128,10 @@ def baselines(env_cfg, scenario: Scenario | None = None, feedforward: bool = Tru
 def reference_env(robot: str):
     """The world the random starts of ``robot`` are drawn in (the gamma = 0.001 policy's), so
     every controller starts from the same positions and headings."""
-    return next(cfg for _, cfg in _learned(robot).values() if cfg is not None)
+    path = next(iter(learned_checkpoints(robot).values()))     # the paper-recipe policy comes first
+    if not Path(path).exists():
+        raise ValueError(f"the shipped {robot} policy {path} is missing")
+    return load_policy(path)[1].env
 
 
 def controllers(robot: str = "unicycle", scenario: Scenario | None = None, **changes) -> dict:
@@ -406,6 +422,12 @@ def closing_notes(rows: list) -> list:
         if r["success_rate"] < 1.0:
             lines.append(f"- Hard starts, {r['robot']}, {r['controller']}: its worst family is "
                          f"`{r['worst family']}` ({_pct(r[r['worst family']])}).")
+    for r in rows:
+        if r.get("section") == "random" and r.get("random: steady_speed_rms") is not None:
+            lines.append(f"- Quality, {r['condition']}, {r['controller']}: speed RMS in the second half "
+                         f"{r['random: steady_speed_rms']:.3f} m/s, action sign flips "
+                         f"{_pct(r['random: action_sign_flip_rate'])} of steps, path / straight line "
+                         f"{r['random: path_length_ratio']:.2f}.")
     # 2. who is best how often
     if groups:
         wins = {}

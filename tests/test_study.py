@@ -82,7 +82,9 @@ def _row(section, cond, ctrl, success, **extra):
 
 
 def test_closing_notes_follow_the_numbers():
-    rows = [_row("random", "unicycle, random starts", "learned γ=0.001", 0.9),
+    quality = {"random: steady_speed_rms": 0.0931, "random: action_sign_flip_rate": 0.98,
+               "random: path_length_ratio": 1.97}
+    rows = [_row("random", "unicycle, random starts", "learned γ=0.001", 0.9, **quality),
             _row("random", "unicycle, random starts", "orca", 1.0),
             _row("random", "unicycle, random starts", "pd_potential", 0.7),
             _row("links", "link dropout 0.6", "learned γ=0.001", 1.0),
@@ -92,6 +94,8 @@ def test_closing_notes_follow_the_numbers():
             _row("shapes", "shape v5", "pd_potential", 0.6)]
     text = "\n".join(study.closing_notes(rows))
     assert "best: **orca**" in text
+    assert "learned γ=0.001: speed RMS in the second half 0.093 m/s, action sign flips 98% of steps, " \
+           "path / straight line 1.97." in text
     assert "**orca** (classical) has the highest success (ties included) in 2 of 3 conditions; " \
            "not in: link dropout 0.6." in text
     assert "learned γ=0.001 is best (ties included) in 1 of 3: link dropout 0.6." in text
