@@ -314,3 +314,26 @@ def test_json_outputs_are_strict(tmp_path):
     rc, out, _ = call(evaluate.main, ["--json", "--scenario", "random", "--episodes", "2"])
     assert rc == 0 and "NaN" not in out and "Infinity" not in out
     json.loads(out)
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_reproduce_train_writes_under_its_out(tmp_path, monkeypatch):
+    """--train writes its run below --out, never into ./runs of the working directory. (study
+    --train is the same line of code, ``out / "study_train_runs"``, reached only after minutes
+    of rollouts: not run here.)"""
+    import formation_np.train as tr
+    seen = []
+
+    def fake_train(cfg, seed=0, out_dir=None, **kw):
+        seen.append(out_dir)
+        raise _Stop
+
+    monkeypatch.setattr(tr, "train", fake_train)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(_Stop):
+        call(reproduce.main, ["--fig", "1", "--train", "--out", str(tmp_path / "figs")])
+    assert len(seen) == 1 and str(seen[0]).startswith(str(tmp_path / "figs"))
+    assert not (tmp_path / "runs").exists()
