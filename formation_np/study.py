@@ -184,7 +184,7 @@ def section_random(k: int, sc: Scenario) -> tuple[list, list]:
     md = ["## a, b. The paper's start and random starts", "",
           "Quality over the second half of each random-start rollout (`formation_np.evaluate`): "
           "`steady_speed_rms` (m/s, 0 at rest), `action_sign_flip_rate` (fraction of steps where an "
-          "action component changes sign: the learned γ = 0.001 policy's bang-bang chatter), "
+          "action component changes sign: near 1 for a bang-bang controller), "
           "`path_length_ratio` (median path over the straight line). The velocity-action policy's "
           "action is a velocity set-point, the others' an acceleration.", "",
           table(rows, cols), ""]
