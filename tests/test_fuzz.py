@@ -140,6 +140,13 @@ def _not_number(t):
         return True
 
 
+def _is_plus_inf(t):
+    try:
+        return float(t) == math.inf
+    except ValueError:
+        return False
+
+
 @st.composite
 def bad_set_values(draw):
     key, kind = draw(st.sampled_from(FIELDS))
@@ -159,6 +166,8 @@ def bad_set_values(draw):
     else:
         v = "zz_" + draw(text)
     v = v[0] if isinstance(v, tuple) else v
+    if key == "grad_clip" and _is_plus_inf(v):
+        v = "nan"                       # grad_clip = +inf is meaningful (no clipping)
     return key, v
 
 
