@@ -30,7 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 GROUPS = {"new": ["tests/test_learner_breaks.py", "tests/test_learns.py"],
           "old": ["tests/test_maddpg.py", "tests/test_optim.py", "tests/test_replay.py"]}
-M, T, O, R = "formation_np/maddpg.py", "formation_np/train.py", "formation_np/optim.py", "formation_np/replay.py"
+M, T = "formation_np/maddpg.py", "formation_np/train.py"
+O, R = "formation_np/optim.py", "formation_np/replay.py"
 
 
 @dataclass
@@ -91,11 +92,14 @@ MUTATIONS = [
     Mutation("target_from_obs", "critic target computed from s instead of s'", M,
              [("y = self._critic_target(xn, rew, done)", "y = self._critic_target(xo, rew, done)"),
               ("y = self.critic_target(next_obs, rew, done)", "y = self.critic_target(obs, rew, done)")]),
+    Mutation("rewards_scaled_in_place", "critic_target scales the caller's rewards in place (S = 1)", M,
+             [('r = np.array(rew.T, order="C")[..., None]', "r = np.ascontiguousarray(rew.T)[..., None]")]),
     Mutation("actor_descends_q", "the actor's gradient sign flipped (descends Q)", M,
              [("np.full_like(qa, -1.0 / S)", "np.full_like(qa, 1.0 / S)")]),
     Mutation("clip_one_global_norm", "one clipping norm over all stacked networks", O,
              [("scale = np.minimum(1.0, max_norm / np.maximum(norms, 1e-12))",
-               "scale = np.minimum(1.0, max_norm / np.maximum(np.sqrt((norms * norms).sum()) + 0 * norms, 1e-12))")]),
+               "scale = np.minimum(1.0, max_norm / "
+               "np.maximum(np.sqrt((norms * norms).sum()) + 0 * norms, 1e-12))")]),
     Mutation("soft_update_ignores_tau", "soft_update copies (tau ignored)", O,
              [("buf *= target.dtype.type(tau)", "buf *= target.dtype.type(1.0)")]),
     Mutation("replay_drops_done", "the replay buffer does not write done", R,
@@ -146,7 +150,10 @@ def apply(m: Mutation, text: str):
 
 def run_tests(copy: Path, files: list[str], timeout: float) -> tuple[str, str]:
     """('pass' | 'fail' | 'timeout', the first failing test) of pytest -x on ``files`` in ``copy``."""
-    env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1", OPENBLAS_NUM_THREADS="1")
+    # the derandomised hypothesis profile without shrinking (tests/conftest.py): the same
+    # examples for every mutation, and a failure is reported at once instead of minimised
+    env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1", OPENBLAS_NUM_THREADS="1",
+               FORMATION_NP_TEST_PROFILE="mutation")
     cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-rf", *files]
     try:
         p = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
@@ -154,7 +161,8 @@ def run_tests(copy: Path, files: list[str], timeout: float) -> tuple[str, str]:
         return "timeout", ""
     if p.returncode == 0:
         return "pass", ""
-    failed = [ln.split(" ", 1)[1].split(" - ")[0] for ln in p.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))]
+    failed = [ln.split(" ", 1)[1].split(" - ")[0] for ln in p.stdout.splitlines()
+              if ln.startswith(("FAILED", "ERROR"))]
     return "fail", (failed[0] if failed else p.stdout.strip().splitlines()[-1] if p.stdout.strip() else "")
 
 
@@ -182,16 +190,19 @@ def main(argv=None) -> int:
         copy = Path(tmp)
         make_copy(copy, args.ref)
         probe = subprocess.run([sys.executable, "-c", "import formation_np; print(formation_np.__file__)"],
-                               cwd=copy, env=dict(os.environ, PYTHONPATH=str(copy)), capture_output=True, text=True)
+                               cwd=copy, env=dict(os.environ, PYTHONPATH=str(copy)),
+                               capture_output=True, text=True)
         if not probe.stdout.strip().startswith(str(copy)):
-            print(f"error: the copy's package is not the one imported: {probe.stdout}{probe.stderr}", file=sys.stderr)
+            print(f"error: the copy's package is not the one imported: {probe.stdout}{probe.stderr}",
+                  file=sys.stderr)
             return 2
         print(f"copy of {'the working tree' if args.ref is None else args.ref} in {copy}; groups: "
               + "; ".join(f"{g} = {' '.join(GROUPS[g])}" for g in groups))
         for g in groups:
             status, first = run_tests(copy, GROUPS[g], args.timeout)
             if status != "pass":
-                print(f"error: the unmutated copy does not pass group {g!r}: {status} {first}", file=sys.stderr)
+                print(f"error: the unmutated copy does not pass group {g!r}: {status} {first}",
+                      file=sys.stderr)
                 return 2
         print(f"{'mutation':28s} " + " ".join(f"{g:8s}" for g in groups) + " first failing test")
         for m in chosen:

@@ -1,4 +1,5 @@
-"""Test set-up: hypothesis profiles chosen by FORMATION_NP_TEST_PROFILE (ci | dev | thorough | fixed).
+"""Test set-up: the hypothesis profile is chosen by FORMATION_NP_TEST_PROFILE
+(ci | fixed | mutation | dev | thorough).
 
 The profiles, and why:
 
@@ -14,6 +15,8 @@ The profiles, and why:
   it): a deadline would fail on load, not on a bug; the too_slow health check is off likewise.
 * ``fixed``: the old derandomised ``ci`` (the same 25 examples every run), for bisecting a
   change with everything else held still.
+* ``mutation``: ``fixed`` without shrinking, for ``benchmarks/mutation_check.py``, which only
+  needs to know whether a test fails (shrinking a counterexample can take minutes).
 * ``dev`` (60) and ``thorough`` (500 a property, all passing when this was written): longer
   searches, randomised, for before a release or after touching the maths.
 """
@@ -22,7 +25,7 @@ import os
 import matplotlib
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, Phase, settings
 
 matplotlib.use("Agg")
 
@@ -30,6 +33,9 @@ _SLOW_OK = [HealthCheck.too_slow]
 settings.register_profile("ci", max_examples=25, deadline=None, suppress_health_check=_SLOW_OK)
 settings.register_profile("fixed", max_examples=25, deadline=None, derandomize=True,
                           suppress_health_check=_SLOW_OK)
+settings.register_profile("mutation", max_examples=25, deadline=None, derandomize=True,
+                          suppress_health_check=_SLOW_OK,
+                          phases=[Phase.explicit, Phase.reuse, Phase.generate])
 settings.register_profile("dev", max_examples=60, deadline=None, suppress_health_check=_SLOW_OK)
 settings.register_profile("thorough", max_examples=500, deadline=None, suppress_health_check=_SLOW_OK)
 PROFILE = os.environ.get("FORMATION_NP_TEST_PROFILE", "ci")
@@ -40,7 +46,7 @@ settings.load_profile(PROFILE)
 def pytest_configure(config):
     """Choose the run's hypothesis seed before hypothesis's own plugin reads --hypothesis-seed,
     so that it can be printed and replayed (not for ``fixed``, which has no seed to choose)."""
-    if PROFILE == "fixed" or config.getoption("hypothesis_seed", None) is not None:
+    if PROFILE in ("fixed", "mutation") or config.getoption("hypothesis_seed", None) is not None:
         return
     seed = os.environ.get("FORMATION_NP_HYPOTHESIS_SEED")
     if seed is None:

@@ -274,8 +274,8 @@ def test_exploration_noise_is_clipped_to_the_action_box():
     separate_targets(ag, rng)
     obs = rng.standard_normal((400, N, O))
     clean = ag.act(obs)
-    np.testing.assert_allclose(clean, np.tanh(ag.actors(np.ascontiguousarray(obs.transpose(1, 0, 2)))).transpose(1, 0, 2),
-                               rtol=1e-12)
+    live = np.tanh(ag.actors(np.ascontiguousarray(obs.transpose(1, 0, 2)))).transpose(1, 0, 2)
+    np.testing.assert_allclose(clean, live, rtol=1e-12)
     noisy = ag.act(obs, noise=2.0, rng=np.random.default_rng(0))
     assert noisy.min() == -1.0 and noisy.max() == 1.0            # clipped, not squashed or cut off
     assert 0.3 < np.mean(np.abs(noisy) == 1.0) < 0.9
