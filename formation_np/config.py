@@ -356,11 +356,15 @@ PRESETS = {
     # batch 256 over 32 parallel environments, 2 updates a vector step
     "point": TrainConfig(env=EnvConfig(robot="point", random_headings=False)),
     "unicycle": TrainConfig(total_transitions=600_000, env=EnvConfig(robot="unicycle", a_max=3.0)),
-    # a real horizon (issue: learn beyond the one-step look-ahead of gamma = 0.001); each
-    # difference from ``unicycle`` is a named setting, measured in figures/horizon.md
-    "horizon": TrainConfig(gamma=0.9, total_transitions=800_000,
-                           env=EnvConfig(robot="unicycle", a_max=3.0, reward="progress",
-                                         collision_ends_episode=False, action="velocity")),
+    # a real horizon: gamma = 0.9 (a look-ahead of about 10 steps, 2 s) instead of the one-step
+    # look-ahead of 0.001. Every difference from ``unicycle`` is a named setting, and each was
+    # kept by a measured A/B (figures/horizon.md): a velocity set-point action, the progress
+    # reward with its error (0.5) and acceleration (0.5) terms, collisions that do not end the
+    # episode, close-pair starts, 1.2M transitions
+    "horizon": TrainConfig(gamma=0.9, total_transitions=1_200_000,
+                           env=EnvConfig(robot="unicycle", a_max=3.0, action="velocity",
+                                         reward="progress", error_weight=0.5, accel_weight=0.5,
+                                         collision_ends_episode=False, close_pair_prob=0.25)),
     # seconds, for tests and the chapters' smoke mode
     "smoke": TrainConfig(total_transitions=2_000, warmup=500, n_envs=8, batch_size=32,
                          hidden=(16, 16), eval_every=1_000, eval_random_starts=2, buffer_size=10_000,
