@@ -1,0 +1,286 @@
+"""The formation world as a PettingZoo ``ParallelEnv``: one world, N robots, any learner.
+
+``parallel_env(...)`` wraps ONE :class:`formation_np.env.FormationEnv` (``n_envs=1``) in the
+``ParallelEnv`` interface that multi-agent tools (MAPPO, QMIX-style critics, BenchMARL, EPyMARL)
+speak. Nothing here changes the world: every number comes from ``FormationEnv.step``, so a
+policy driven through the adapter moves the robots exactly as ``formation_np.evaluate.rollout``
+does (``tests/test_pettingzoo.py`` checks the final positions to 1e-9).
+
+A random agent, from the repository root after ``pip install -e '.[pettingzoo]'``::
+
+    from formation_np.pettingzoo import parallel_env
+    env = parallel_env(max_steps=60)
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {a: env.action_space(a).sample() for a in env.agents}
+        obs, rewards, terminations, truncations, infos = env.step(actions)
+
+How the episode ends, exactly as the training loop (``formation_np.train``) treats it:
+
+* ``terminations[agent]`` is ``FormationEnv.step``'s ``terminal``: the robot collided and
+  ``EnvConfig.collision_ends_episode`` is on (its value target must not bootstrap);
+* ``truncations[agent]`` is True for every other robot when the episode ends: at the time
+  limit ``max_steps``, or because another robot's collision ended the shared episode (the
+  robot's own state is not terminal; train.py bootstraps it);
+* after that step ``agents`` is empty, as PettingZoo requires; call ``reset`` again.
+
+Spaces (gymnasium ``Box``, float32): actions [-1, 1]^2 (the policy output of Eq. (1), in units
+of ``a_max``, in the frame of the robot's reference estimate; values outside are clipped by the
+world); observations of length O, the table in ``formation_np.env``, unbounded except the own
+velocity state q (|q_k| <= v_max, m/s, limit (17)) and the unicycle's cos / sin heading entries.
+``infos[agent]``: "nearest" (m, distance to the nearest other robot), "error" (m, Euclidean
+distance to the desired position of Eq. (15)), "collided" (bool).
+
+PettingZoo and gymnasium are optional: importing ``formation_np`` never imports them, and this
+module fails with one line saying what to install when they are missing.
+"""
+from __future__ import annotations
+
+try:
+    import gymnasium
+    from pettingzoo import ParallelEnv
+except ImportError:                      # one clear line, no chained traceback
+    raise ImportError("formation_np.pettingzoo needs pettingzoo and gymnasium: "
+                      "pip install -e '.[pettingzoo]'") from None
+
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+from formation_np.config import EnvConfig, ROBOTS
+from formation_np.env import FormationEnv, nearest_distances, observation_slices
+from formation_np.scenario import Scenario, load_scenario, paper_scenario
+
+RENDER_MODES = ("rgb_array",)
+_ENV_FIELDS = tuple(f.name for f in fields(EnvConfig))
+
+
+def parallel_env(scenario=None, robot: str = "unicycle", max_steps: int | None = None,
+                 render_mode: str | None = None, **env_settings) -> "FormationParallelEnv":
+    """A PettingZoo ``ParallelEnv`` over one formation world (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : a scenario JSON path (str or Path) or a :class:`formation_np.scenario.Scenario`;
+        default the paper's task (4 robots, the square of Fig. 2)
+    robot : "unicycle" or "point" (``EnvConfig.robot``)
+    max_steps : the time limit in control steps of ``dt`` s (default ``EnvConfig.episode_steps``,
+        60 = 12 s); the same as ``episode_steps``, so give one of the two
+    render_mode : None or "rgb_array" (``render()`` then returns an (H, W, 3) uint8 frame)
+    **env_settings : any other ``EnvConfig`` field by name, validated by ``EnvConfig``
+        (e.g. ``a_max=3.0, collision_ends_episode=False``)
+    """
+    return FormationParallelEnv(scenario, robot, max_steps, render_mode, **env_settings)
+
+
+class FormationParallelEnv(ParallelEnv):
+    """One :class:`FormationEnv` (n_envs = 1) behind PettingZoo's ``ParallelEnv``; build it with
+    :func:`parallel_env`. Agents ``robot_0 .. robot_{N-1}``, robot i of the scenario."""
+
+    metadata = {"render_modes": list(RENDER_MODES), "name": "formation_np_v0",
+                "is_parallelizable": True}
+
+    def __init__(self, scenario=None, robot: str = "unicycle", max_steps: int | None = None,
+                 render_mode: str | None = None, **env_settings):
+        self.scenario = _scenario(scenario)
+        if robot not in ROBOTS:
+            raise ValueError(f"robot must be one of {ROBOTS}, got {robot!r}")
+        unknown = sorted(set(env_settings) - set(_ENV_FIELDS))
+        if unknown:
+            raise ValueError(f"env_settings: {unknown} are not EnvConfig fields; "
+                             f"choose from {list(_ENV_FIELDS)}")
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        steps = env_settings.pop("episode_steps", None)
+        if max_steps is not None and steps is not None and steps != max_steps:
+            raise ValueError(f"max_steps ({max_steps!r}) and episode_steps ({steps!r}) are the "
+                             "same time limit: give one of them")
+        steps = max_steps if max_steps is not None else steps
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer))
+                                  or steps < 1):
+            raise ValueError(f"max_steps must be a positive integer (control steps), got {steps!r}")
+        if steps is not None:
+            env_settings["episode_steps"] = int(steps)
+        config = EnvConfig(robot=robot, **env_settings)     # validates every field by name
+        self.config = config
+        self.max_steps = config.episode_steps
+        self.render_mode = render_mode
+        self.world = FormationEnv(self.scenario, config, n_envs=1)
+        N = self.world.N
+        self.possible_agents = [f"robot_{i}" for i in range(N)]
+        self.agents = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._rng = np.random.default_rng()                 # replaced by reset(seed=...)
+        self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / config.dt))}
+        # one space object per agent, as PettingZoo's API test asks (seeding a space sticks)
+        low, high = _observation_bounds(N, config, self.scenario.v_max)
+        self._obs_spaces = {a: gymnasium.spaces.Box(low, high, dtype=np.float32)
+                            for a in self.possible_agents}
+        self._act_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+                            for a in self.possible_agents}
+        self._history = None
+
+    # ---- spaces ---------------------------------------------------------------------------
+    def observation_space(self, agent):
+        """The Box of one robot's observation, (O,) float32 (table in ``formation_np.env``)."""
+        return self._obs_spaces[self._agent(agent)]
+
+    def action_space(self, agent):
+        """The Box of one robot's action, [-1, 1]^2 float32 (Eq. (1) in units of a_max)."""
+        return self._act_spaces[self._agent(agent)]
+
+    # ---- reset and step -------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start a new episode. Returns (observations, infos), dicts keyed by agent.
+
+        Without options the start is drawn as in training (``FormationEnv.reset``: a random
+        start with probability ``random_start_prob``, random headings if ``random_headings``)
+        from a numpy Generator seeded by ``seed`` (a seeded reset also restarts the link-failure
+        draws, so the whole episode repeats). ``options`` may give explicit "starts" (N, 2) m
+        and "headings" (N,) rad (either one alone takes the scenario's other); robots then start
+        at rest, as in ``formation_np.evaluate.rollout``. Other keys are ignored.
+        """
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self.world.link_rng = np.random.default_rng(self.config.link_seed)
+        options = {} if options is None else options
+        if not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+        sc, N = self.scenario, self.world.N
+        if "starts" in options or "headings" in options:
+            p = np.asarray(options.get("starts", sc.initial_positions), float)
+            th = np.asarray(options.get("headings", sc.initial_headings), float)
+            if p.shape != (N, 2) or not np.all(np.isfinite(p)):
+                raise ValueError(f"options['starts'] must be finite positions (N, 2) = ({N}, 2) m, "
+                                 f"got shape {p.shape}")
+            if th.shape != (N,) or not np.all(np.isfinite(th)):
+                raise ValueError(f"options['headings'] must be finite angles (N,) = ({N},) rad, "
+                                 f"got shape {th.shape}")
+            self.world.set_state([0], p[None], th[None])
+            obs = self.world.observe()
+        else:
+            obs = self.world.reset(self._rng)
+        self.agents = list(self.possible_agents)
+        self._history = {"p": [], "theta": [], "vel": [], "desired": [], "action": [], "reward": [],
+                         "collided": []}
+        self._record()
+        nearest = nearest_distances(self.world.p)[0]
+        return self._per_agent(obs[0]), self._infos(nearest, np.zeros(N, bool))
+
+    def step(self, actions: dict):
+        """One control step of ``dt`` s. ``actions``: agent -> (2,) in [-1, 1] for every live
+        agent. Returns (observations, rewards, terminations, truncations, infos), dicts keyed
+        by the agents alive before the step (module docstring: how an episode ends)."""
+        if not self.agents:
+            raise RuntimeError("the episode is over (no agents left): call reset() first")
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict agent -> (2,) action, got {type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        extra = [a for a in actions if a not in self._index]
+        if missing or extra:
+            raise ValueError(f"actions must have one entry for each of {self.agents}; "
+                             f"missing {missing}, unknown {extra}")
+        a = np.zeros((1, self.world.N, 2))
+        for agent in self.agents:
+            u = np.asarray(actions[agent], float)
+            if u.shape != (2,) or not np.all(np.isfinite(u)):
+                raise ValueError(f"actions[{agent!r}] must be a finite (2,) array in [-1, 1], got {u!r}")
+            a[0, self._index[agent]] = u
+        obs, reward, terminal, ended, info = self.world.step(a)
+        nearest, collided = info["nearest"][0], info["collided"][0]
+        live = self.agents
+        out_obs = self._per_agent(obs[0])
+        rewards = {ag: float(reward[0, self._index[ag]]) for ag in live}
+        terminations = {ag: bool(terminal[0, self._index[ag]]) for ag in live}
+        truncations = {ag: bool(ended[0]) and not terminations[ag] for ag in live}
+        infos = self._infos(nearest, collided)
+        self._history["action"].append(a.copy())
+        self._history["reward"].append(reward.copy())
+        self._history["collided"].append(info["collided"].copy())
+        self._record()
+        if ended[0]:
+            self.agents = []
+        return out_obs, rewards, terminations, truncations, infos
+
+    # ---- rendering ------------------------------------------------------------------------
+    def render(self):
+        """The current step as an (H, W, 3) uint8 RGB frame, drawn by
+        ``formation_np.plots.snapshot`` (trails since the reset, safe-distance circles, goals);
+        None when ``render_mode`` is None (PettingZoo's convention)."""
+        if self.render_mode is None:
+            return None
+        if self._history is None:
+            raise RuntimeError("render() needs a state: call reset() first")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        import matplotlib.pyplot as plt
+        from formation_np import plots
+        from formation_np.evaluate import Rollout
+        h = self._history
+        T = len(h["action"])
+        # a Rollout of the episode so far; with no step yet the per-step arrays are empty
+        empty = np.zeros((0, 1, self.world.N))
+        ro = Rollout(p=np.array(h["p"]), theta=np.array(h["theta"]), vel=np.array(h["vel"]),
+                     desired=np.array(h["desired"]),
+                     action=np.array(h["action"]) if T else np.zeros((0, 1, self.world.N, 2)),
+                     reward=np.array(h["reward"]) if T else empty,
+                     collided=np.array(h["collided"]) if T else empty.astype(bool), dt=self.config.dt)
+        fig = plots.snapshot(ro, T, safe_distance=self.scenario.safe_distance)
+        try:
+            canvas = FigureCanvasAgg(fig)        # Agg whatever the session's backend
+            canvas.draw()
+            frame = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        finally:
+            plt.close(fig)
+        return frame
+
+    def close(self):
+        """Nothing to release: render() closes every figure it draws."""
+
+    # ---- helpers --------------------------------------------------------------------------
+    def _agent(self, agent) -> str:
+        if agent not in self._index:
+            raise ValueError(f"agent must be one of {self.possible_agents}, got {agent!r}")
+        return agent
+
+    def _per_agent(self, obs: np.ndarray) -> dict:
+        """(N, O) float64 -> {agent: (O,) float32}, for the agents alive before this step."""
+        o32 = obs.astype(np.float32)
+        return {ag: o32[self._index[ag]] for ag in self.agents}
+
+    def _infos(self, nearest: np.ndarray, collided: np.ndarray) -> dict:
+        err = np.linalg.norm(self.world.desired()[0] - self.world.p[0], axis=-1)
+        return {ag: {"nearest": float(nearest[self._index[ag]]), "error": float(err[self._index[ag]]),
+                     "collided": bool(collided[self._index[ag]])} for ag in self.agents}
+
+    def _record(self) -> None:
+        w, h = self.world, self._history
+        h["p"].append(w.p.copy())
+        h["theta"].append(w.theta.copy())
+        h["vel"].append(w.vel.copy())
+        h["desired"].append(w.desired().copy())
+
+
+def _scenario(scenario) -> Scenario:
+    if scenario is None:
+        return paper_scenario()
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, (str, Path)):
+        return load_scenario(scenario)
+    raise TypeError(f"scenario must be None, a Scenario or a scenario JSON path, "
+                    f"got {type(scenario).__name__}")
+
+
+def _observation_bounds(N: int, config: EnvConfig, v_max: float):
+    """Low and high (O,) float32 of one robot's observation: -inf..inf except the own velocity
+    state q (each component within +-v_max, since |q| <= v_max, limit (17)) and the unicycle's
+    cos, sin of its heading (within +-1)."""
+    sl = observation_slices(N, config.observation, config.robot)
+    O = max(s.stop for s in sl.values())
+    high = np.full(O, np.inf, np.float32)
+    high[sl["q"]] = v_max
+    if "heading" in sl:
+        high[sl["heading"]] = 1.0
+    return -high, high
