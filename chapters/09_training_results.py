@@ -163,14 +163,15 @@ for gamma in (0.001, 0.9, 0.95):
 # one update sends two runs apart). It is shown because it is the paper's setting, not as
 # evidence for the paper's claim.
 #
-# The ablation of the paper's claim — estimated against true policies in (13) — is in
-# `figures/ablation.json` (`python -m formation_np.ablation`):
+# The ablation of the paper's claim at the paper's discount — estimated against true policies in
+# (13), the `point` preset — is kept in `figures/ablation_gamma0.001.json`
+# (`python -m formation_np.ablation --preset point --transitions 300000`):
 
 # %%
 import formation_np
 
 FIGURES = Path(formation_np.__file__).resolve().parent.parent / "figures"   # from any working directory
-ablation = FIGURES / "ablation.json"
+ablation = FIGURES / "ablation_gamma0.001.json"
 if ablation.exists():
     data = json.loads(ablation.read_text())
     print("made by:", data["command"])
@@ -184,11 +185,74 @@ else:
           "run python -m formation_np.ablation)")
 
 # %% [markdown]
-# > **Longer horizons: where estimation could matter (to be extended).** *This paragraph is a
-# > placeholder for the ablation at a longer horizon (γ = 0.9 with the reshaped reward of
-# > `chapters/paper.md`, open decision 3), where the bootstrap term is most of the target and
-# > the others' policies do enter it. Its results will be added here with the command that
-# > made them.*
+# ## A learner that looks ahead: the `horizon` preset
+# The γ = 0.001 policy reaches its targets but never comes to rest: its critic sees one step
+# ahead, and one step of the L1 error (16) is best closed at full acceleration, so near the
+# target it switches from +a_max to −a_max and back. The `horizon` preset learns at γ = 0.9
+# (about 10 steps, 2 s, of look-ahead). Four changes from Table I make that learn
+# (`figures/horizon.md` has the A/B run behind each):
+#
+# - **a progress reward**: $r_i = k_p(\lVert e_{i,t}\rVert_1 - \lVert e_{i,t+1}\rVert_1)
+#   - k_e\lVert e_{i,t+1}\rVert_1 - k_a\lVert a_i\rVert^2 - k_q\lVert \Delta q_i/(a_{max}\Delta t)\rVert^2$
+#   with $k_p = 5$, $k_e = 0.5$, $k_a = 0.05$, $k_q = 0.5$ (−10 on a collision, as in (16)). With
+#   (16)'s negative reward at every step, a long horizon makes an early end *attractive*;
+#   the progress term pays for distance closed instead;
+# - **collisions that do not end the episode** (the −10 stays), for the same reason;
+# - **a velocity set-point action**: $q^{set}_i = v_{max} a_i$, reached through the same
+#   acceleration-limited Eq. (1), so "stop" is the output 0; the $k_q$ term prices every change
+#   of set-point, which is what brings the robots to rest;
+# - **close-pair starts**: a quarter of the random training starts put one pair 0.45-0.6 m
+#   apart, as robots 2 and 4 are at the paper's start, in any orientation.
+#
+# The two shipped unicycle policies from the paper's start, side by side:
+
+# %%
+import matplotlib.pyplot as plt
+
+fig, axes = plt.subplots(1, 2, figsize=(11, 3.5), sharey=True)
+for ax, name in zip(axes, ("unicycle", "horizon")):
+    pol, cfg_p, _ = load_policy(shipped_checkpoint(name))
+    ro_p = rollout(pol, sc, cfg_p.env, int(round(EVAL_SECONDS / cfg_p.env.dt)))
+    m_p = metrics(ro_p)
+    t = np.arange(ro_p.p.shape[0]) * ro_p.dt
+    ax.plot(t, np.linalg.norm(ro_p.vel[:, 0], axis=-1), lw=1)
+    ax.set(title=f"{name} (gamma = {cfg_p.gamma}): speed of each robot", xlabel="time (s)")
+    ax.grid(alpha=0.3)
+    print(f"{name:>9}: final error {m_p['final_error_max']:.3f} m, closest pair {m_p['min_pair_distance']:.3f} m, "
+          f"speed RMS in the second half {m_p['steady_speed_rms']:.4f} m/s, action sign flips "
+          f"{m_p['action_sign_flip_rate']:.0%}, path / straight line {m_p['path_length_ratio']:.2f}")
+axes[0].set_ylabel("speed (m/s)")
+fig.tight_layout()
+print(book.save(fig, "09_horizon_vs_paper_recipe.png"))
+
+# %% [markdown]
+# **Where estimation can matter.** At γ = 0.9 the bootstrap term is most of the critic target,
+# so the other agents' policies — estimated by (12) or known — do enter it. The ablation at the
+# `horizon` preset (`python -m formation_np.ablation --preset horizon --transitions 1200000`)
+# trains three arms, three seeds each: the estimated policies of (13); the others' true target
+# policies (plain MADDPG); and no knowledge of the others at all (independent DDPG: critic $i$
+# sees only $o_i$ and $a_i$). For each run it also measures, on transitions of its final
+# policy, the share of the target that is bootstrapped and how far replacing the estimates by
+# the true policies moves the target:
+
+# %%
+ablation = FIGURES / "ablation.json"
+if not ablation.exists():
+    print(f"{ablation} not found (an installed copy without the repository's figures/)")
+else:
+    data = json.loads(ablation.read_text())
+    print("made by:", data["command"])
+    for variant, runs in data["runs"].items():
+        share = [r.get("bootstrap_share") for r in runs]
+        shift = [r.get("estimation_shift") for r in runs]
+        best = [r["best_random_success"] for r in runs]
+        fmt = lambda xs: "[" + ", ".join("—" if x is None else f"{x:.3f}" for x in xs) + "]"
+        print(f"{variant:>11}: bootstrap share {fmt(share)}, estimation shift {fmt(shift)}, "
+              f"best random-start success {best}")
+
+# %% [markdown]
+# `figures/README.md` and `figures/ablation.json` say what these runs show and what they
+# cannot (three seeds an arm tell large effects from run-to-run variation, not small ones).
 #
 # > **What the paper does not say.** How long training takes and which checkpoint to keep. The
 # > paper reports 500,000 episodes; here a few hundred thousand transitions (a few thousand

@@ -1,13 +1,19 @@
-"""The ablation the paper's claim rests on: estimated against true policies (Eq. 13 vs 11).
+"""The ablation the paper's claim rests on: what estimating the others' policies buys (Eq. 13).
 
 ``python -m formation_np.ablation [--seeds 3] [--transitions T] [--jobs 2] [--preset NAME]
 [--out runs/ablation] [--figure figures/ablation.png]``
 
-Trains the preset with ``policy_estimation`` on (critic targets from agent i's approximations
-of the others, Eq. 13) and off (the others' true target policies, plain MADDPG), for each seed,
-as parallel subprocesses (``OPENBLAS_NUM_THREADS=1`` each), then draws the learning curves
-(band over seeds), the paper-start error of the periodic evaluations, and the approximators'
-error |mu^_i^j - mu_j|, and writes a JSON summary. Runs already finished in ``--out`` are reused.
+Trains the preset (default ``horizon``, 1.2M transitions: about 45 min on 2 cores) in three
+arms, for each seed, as parallel subprocesses (``OPENBLAS_NUM_THREADS=1`` each): "estimated"
+(critic targets from agent i's approximations of the others, Eq. 13), "true" (the others' true
+target policies, plain MADDPG) and "independent" (independent DDPG: critic i sees only o_i and
+a_i, nothing of the others). Then it draws the learning curves (band over seeds), the
+paper-start error of the periodic evaluations, and the approximators' error |mu^_i^j - mu_j|,
+and writes a JSON summary that also gives, per run, the share of the critic target that is
+bootstrapped (:func:`bootstrap_share`): at the paper's gamma = 0.001 it is about 0.1 %, so an
+ablation there (``--preset point --transitions 300000``, kept in
+``figures/ablation_gamma0.001.json``) cannot show what estimation buys. Runs already finished in
+``--out`` are reused.
 """
 from __future__ import annotations
 
@@ -168,9 +174,9 @@ def main(argv=None) -> int:
     from formation_np.config import PRESETS
     ap = cli.ArgumentParser(prog="python -m formation_np.ablation", description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--preset", default="point", choices=sorted(PRESETS))
+    ap.add_argument("--preset", default="horizon", choices=sorted(PRESETS))
     ap.add_argument("--seeds", type=cli.positive_int, default=3)
-    ap.add_argument("--transitions", type=cli.positive_int, default=300_000)
+    ap.add_argument("--transitions", type=cli.positive_int, default=1_200_000)
     ap.add_argument("--jobs", type=cli.positive_int, default=2, help="trainings at once (>= 1)")
     ap.add_argument("--out", default="runs/ablation")
     ap.add_argument("--figure", default="figures/ablation.png")
