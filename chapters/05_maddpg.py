@@ -112,7 +112,10 @@ print("MADDPG.critic_target agrees:", y_fast[0, :2, 0])
 # the critic is almost a one-step reward model, and *which* actions enter $Q'_i$ barely moves
 # $y$. So the ablation estimated vs. true target policies (`policy_estimation=False`, chapter
 # 09) cannot show what estimation buys at this discount; it can only show that estimation does
-# no harm. A longer horizon is needed for that (results with a horizon preset will be added).
+# no harm. A longer horizon is needed for that: at the `horizon` preset's γ = 0.9 the bootstrap
+# term is most of the target, and chapter 09 shows the ablation there (estimated policies, the
+# true ones, and independent critics that see no other agent), with the bootstrapped share of
+# each run's target measured (`formation_np.ablation.bootstrap_share`).
 
 # %% [markdown]
 # ## A short training run
