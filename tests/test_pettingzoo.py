@@ -1,0 +1,193 @@
+"""The PettingZoo adapter (formation_np.pettingzoo): PettingZoo's own API and seed tests, the
+same physics as evaluate.rollout, termination / truncation as the training loop, rendering,
+bad arguments, and the optional import."""
+import importlib
+import os
+import subprocess
+import sys
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from formation_np.evaluate import EVAL_SECONDS, load_policy, rollout, shipped_checkpoint
+from formation_np.scenario import paper_scenario
+
+
+@pytest.fixture(scope="module")
+def pz():
+    """formation_np.pettingzoo, or a skip when pettingzoo / gymnasium are not installed."""
+    pytest.importorskip("pettingzoo")
+    pytest.importorskip("gymnasium")
+    return importlib.import_module("formation_np.pettingzoo")
+
+
+def test_pettingzoo_parallel_api_test_passes(pz):
+    from pettingzoo.test import parallel_api_test
+    for robot in ("unicycle", "point"):
+        parallel_api_test(pz.parallel_env(robot=robot, max_steps=30), num_cycles=40)
+    # an episode that ends by a collision as well as by the time limit
+    parallel_api_test(pz.parallel_env(collision_rule="literal", max_steps=30), num_cycles=40)
+
+
+def test_pettingzoo_parallel_seed_test_passes(pz):
+    from pettingzoo.test import parallel_seed_test
+    parallel_seed_test(lambda: pz.parallel_env(max_steps=40), num_cycles=40)
+
+
+def test_seeded_reset_repeats_the_start_and_different_seeds_differ(pz):
+    env = pz.parallel_env(random_start_prob=1.0)
+    first = env.reset(seed=3)[0]
+    again = env.reset(seed=3)[0]
+    other = env.reset(seed=4)[0]
+    assert all(np.array_equal(first[a], again[a]) for a in env.possible_agents)
+    assert not all(np.array_equal(first[a], other[a]) for a in env.possible_agents)
+
+
+def test_spaces_and_observations_agree(pz):
+    env = pz.parallel_env(max_steps=20)
+    assert env.possible_agents == [f"robot_{i}" for i in range(4)]
+    obs, infos = env.reset(seed=0)
+    for a in env.agents:
+        act, ob = env.action_space(a), env.observation_space(a)
+        assert act.shape == (2,) and act.dtype == np.float32
+        assert np.all(act.low == -1) and np.all(act.high == 1)
+        assert ob.shape == (env.world.obs_dim,) and ob.dtype == np.float32
+        assert np.isinf(ob.high).any() and np.isfinite(ob.high).any()   # bounded where bounds exist
+    rng = np.random.default_rng(0)
+    while env.agents:
+        for a in env.agents:
+            assert obs[a].dtype == np.float32 and env.observation_space(a).contains(obs[a]), a
+        obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+
+
+def test_shipped_policy_through_the_adapter_matches_evaluate_rollout(pz):
+    policy, cfg, _ = load_policy(shipped_checkpoint("unicycle"))
+    sc = paper_scenario()
+    steps = int(round(EVAL_SECONDS / cfg.env.dt))
+    assert steps == 200
+    ro = rollout(policy, sc, cfg.env, steps)
+    settings = {k: v for k, v in asdict(cfg.env).items() if k != "episode_steps"}
+    env = pz.parallel_env(sc, max_steps=steps, **settings)
+    obs, _ = env.reset(seed=0, options={"starts": sc.initial_positions,
+                                        "headings": sc.initial_headings})
+    n = 0
+    while env.agents:
+        o = np.stack([obs[a] for a in env.agents])[None]
+        act = policy(o)[0]
+        obs, rewards, term, trunc, infos = env.step({a: act[i] for i, a in enumerate(env.agents)})
+        n += 1
+    assert n == steps and all(trunc.values()) and not any(term.values())
+    assert np.max(np.abs(env.world.p[0] - ro.p[-1, 0])) < 1e-9
+    err = np.linalg.norm(ro.p[-1, 0] - ro.desired[-1, 0], axis=-1)
+    assert np.allclose([infos[a]["error"] for a in env.possible_agents], err, atol=1e-9)
+    assert np.allclose([rewards[a] for a in env.possible_agents], ro.reward[-1, 0], atol=1e-9)
+
+
+def test_a_collision_terminates_the_collider_and_truncates_the_others(pz):
+    # the paper's start has robots 2 and 4 (robot_1, robot_3) 0.49 m apart: under the literal
+    # rule of Eq. (16) both collide at the first step, whatever they do
+    sc = paper_scenario()
+    env = pz.parallel_env(collision_rule="literal", max_steps=50)
+    env.reset(options={"starts": sc.initial_positions})
+    _, rewards, term, trunc, infos = env.step({a: np.zeros(2) for a in env.agents})
+    assert term == {"robot_0": False, "robot_1": True, "robot_2": False, "robot_3": True}
+    assert trunc == {a: not term[a] for a in term}
+    assert rewards["robot_1"] == -10.0 and infos["robot_1"]["collided"]
+    assert infos["robot_1"]["nearest"] < sc.safe_distance
+    assert env.agents == []
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    # collision_ends_episode=False: the collision is rewarded -10 but nothing terminates
+    env = pz.parallel_env(collision_rule="literal", collision_ends_episode=False, max_steps=3)
+    env.reset(options={"starts": sc.initial_positions})
+    _, rewards, term, trunc, _ = env.step({a: np.zeros(2) for a in env.agents})
+    assert rewards["robot_1"] == -10.0 and not any(term.values()) and not any(trunc.values())
+    assert len(env.agents) == 4
+
+
+def test_time_limit_truncates_everyone_at_max_steps(pz):
+    env = pz.parallel_env(max_steps=5, robot="point")
+    env.reset(seed=1)
+    for k in range(5):
+        _, _, term, trunc, _ = env.step({a: np.zeros(2) for a in env.agents})
+        assert not any(term.values())
+        assert all(trunc.values()) == (k == 4)
+    assert env.agents == []
+
+
+def test_render_returns_a_nonempty_rgb_frame(pz):
+    env = pz.parallel_env(render_mode="rgb_array", max_steps=10)
+    env.reset(seed=0)
+    first = env.render()
+    env.step({a: np.ones(2) for a in env.agents})
+    frame = env.render()
+    for f in (first, frame):
+        assert f.ndim == 3 and f.shape[2] == 3 and f.dtype == np.uint8 and f.shape[0] > 100
+        assert f.std() > 1                                  # not a blank canvas
+    assert not np.array_equal(first, frame)                 # the robots moved
+    assert pz.parallel_env().render() is None               # no render_mode: nothing drawn
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"robot": "tank"}, "robot"),
+    ({"max_steps": 0}, "max_steps"),
+    ({"max_steps": 2.5}, "max_steps"),
+    ({"render_mode": "human"}, "render_mode"),
+    ({"not_a_setting": 1}, "not_a_setting"),
+    ({"dt": -0.1}, "dt"),
+    ({"max_steps": 10, "episode_steps": 20}, "max_steps"),
+])
+def test_bad_arguments_raise_valueerror_naming_the_parameter(pz, kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        pz.parallel_env(**kwargs)
+
+
+def test_bad_actions_and_options_raise_valueerror(pz):
+    env = pz.parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="missing"):
+        env.step({"robot_0": np.zeros(2)})
+    with pytest.raises(ValueError, match=r"actions\['robot_2'\]"):
+        env.step({a: np.zeros(3 if a == "robot_2" else 2) for a in env.agents})
+    with pytest.raises(ValueError, match="robot_0"):
+        env.step({a: np.full(2, np.nan) for a in env.agents})
+    with pytest.raises(ValueError, match="starts"):
+        env.reset(options={"starts": np.zeros((3, 2))})
+    with pytest.raises(ValueError, match="agent"):
+        env.action_space("robot_9")
+    with pytest.raises(TypeError, match="scenario"):
+        pz.parallel_env(scenario=42)
+
+
+def test_scenario_file_is_accepted(pz, tmp_path):
+    import json
+    path = tmp_path / "line.json"
+    path.write_text(json.dumps({"initial_positions": [[-2, 0], [0, 1], [2, 0]],
+                                "offsets": [[-1, 0], [0, 0], [1, 0]]}))
+    env = pz.parallel_env(str(path), robot="point")
+    obs, _ = env.reset(seed=0)
+    assert env.agents == ["robot_0", "robot_1", "robot_2"]
+    assert obs["robot_0"].shape == env.observation_space("robot_0").shape == (4 + 4 * 2,)
+
+
+def test_without_pettingzoo_the_import_fails_with_one_line_saying_what_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pettingzoo", None)      # None in sys.modules: ImportError
+    monkeypatch.delitem(sys.modules, "formation_np.pettingzoo", raising=False)
+    with pytest.raises(ImportError) as e:
+        importlib.import_module("formation_np.pettingzoo")
+    msg = str(e.value)
+    assert "pip install -e '.[pettingzoo]'" in msg and "\n" not in msg
+    assert e.value.__cause__ is None and e.value.__suppress_context__
+
+
+def test_importing_formation_np_never_imports_pettingzoo():
+    code = ("import pkgutil, importlib, sys, formation_np\n"
+            "for m in pkgutil.iter_modules(formation_np.__path__):\n"
+            "    if m.name not in ('pettingzoo', '__main__'):\n"
+            "        importlib.import_module('formation_np.' + m.name)\n"
+            "bad = [k for k in ('pettingzoo', 'gymnasium') if k in sys.modules]\n"
+            "assert not bad, bad\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "MPLBACKEND": "Agg"})
+    assert p.returncode == 0, p.stderr[-2000:]
