@@ -8,12 +8,14 @@ the files of a commit, through ``git archive``, so that other people's half-done
 out). For each mutation below -- a list of (file, old text, new text) substitutions, tried in
 order until one applies -- the one file is changed in the copy, the test files of each group are
 run against it (``PYTHONPATH`` = the copy, ``pytest -x``) and the file is restored. A mutation is
-*killed* when a test fails, *survives* when all pass, and is *not applicable* when none of its
+*killed* when a test fails, *survives* when all pass (a timeout, ``--timeout``, is reported as
+such and decides nothing), and is *not applicable* when none of its
 old texts occurs exactly once (the code moved: update the list). The unmutated copy must pass
 first. Groups: ``new`` = the tests written against these breaks (tests/test_learner_breaks.py,
 tests/test_learns.py); ``old`` = the learner's earlier tests (tests/test_maddpg.py,
 tests/test_optim.py, tests/test_replay.py), to show what they alone would miss.
-Exit status 1 if any mutation survives a group that was run. Standard library only.
+Exit status 1 if any mutation survives (or times out in) a group that was run. Standard library
+only.
 """
 from __future__ import annotations
 
@@ -185,7 +187,7 @@ def main(argv=None) -> int:
     chosen = MUTATIONS if args.only is None else [m for m in MUTATIONS if m.name in args.only]
     if args.only is not None and len(chosen) != len(set(args.only)):
         ap.error(f"--only: unknown names {sorted(set(args.only) - {m.name for m in MUTATIONS})}")
-    survived = 0
+    survived = timeouts = 0
     with tempfile.TemporaryDirectory(prefix="mutation_") as tmp:
         copy = Path(tmp)
         make_copy(copy, args.ref)
@@ -223,16 +225,18 @@ def main(argv=None) -> int:
                 verdicts, firsts = [], []
                 for g in groups:
                     status, first = run_tests(copy, GROUPS[g], args.timeout)
-                    verdicts.append({"pass": "SURVIVED", "fail": "killed", "timeout": "killed(t)"}[status])
+                    verdicts.append({"pass": "SURVIVED", "fail": "killed", "timeout": "timeout"}[status])
                     firsts.append(first)
                     survived += status == "pass"
+                    timeouts += status == "timeout"
             finally:
                 path.write_text(original)
             shown = next((f for f in firsts if f), "")
             print(f"{m.name:28s} " + " ".join(f"{v:8s}" for v in verdicts)
                   + f" {shown}  [{time.perf_counter() - t0:.0f} s]", flush=True)
-    print(f"{len(chosen)} mutations, {survived} survivals")
-    return 1 if survived else 0
+    print(f"{len(chosen)} mutations, {survived} survivals, {timeouts} timeouts (inconclusive: "
+          "a loaded machine, or a mutation that hangs; rerun with a larger --timeout)")
+    return 1 if survived or timeouts else 0
 
 
 if __name__ == "__main__":
