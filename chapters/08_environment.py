@@ -139,6 +139,35 @@ fig = plots.formation_diagram(env.scenario.offsets, starts=env.p[0])
 print(book.save(fig, "08_random_start.png"))
 
 # %% [markdown]
+# ## Plugging in another learner
+# Other multi-agent learners (MAPPO, QMIX-style critics, BenchMARL, EPyMARL) speak PettingZoo's
+# `ParallelEnv` interface: dicts keyed by agent instead of $(B, N, \dots)$ arrays.
+# `formation_np.pettingzoo.parallel_env` wraps one world ($B = 1$) in it without changing a
+# number: the observation is the table above (float32), the action $u_i \in [-1, 1]^2$, the
+# reward Eq. (16). The end of an episode maps onto PettingZoo's two flags as training treats it:
+# `terminations` is `step`'s `terminal` (robot $i$ collided, its target does not bootstrap),
+# `truncations` holds for every other robot once the episode ends (at `max_steps`, or by another
+# robot's collision: its own state is not terminal), and then `env.agents` is empty. It is
+# optional (`pip install -e '.[pettingzoo]'`); a random agent in ten lines:
+
+# %%
+try:
+    from formation_np.pettingzoo import parallel_env
+except ImportError as e:      # pettingzoo is optional: say what to install and go on
+    print(e)
+else:
+    pz_env = parallel_env(max_steps=60)               # the paper's 4 unicycles, 12 s episodes
+    rng = np.random.default_rng(0)                    # the random agent's own draws
+    for episode in range(3):
+        obs, infos = pz_env.reset(seed=episode)       # a start drawn as in training
+        total = 0.0
+        while pz_env.agents:                          # empty once the episode ends
+            actions = {a: rng.uniform(-1, 1, 2) for a in pz_env.agents}
+            obs, rewards, terminations, truncations, infos = pz_env.step(actions)
+            total += sum(rewards.values())
+        print(f"episode {episode}: return {total:.1f}, collision: {any(terminations.values())}")
+
+# %% [markdown]
 # ## Exercises
 # Hints below each exercise; solutions in `chapters/solutions/08_environment.py`; check with
 # `from formation_np.exercises import check`. The test suite answers related questions:
