@@ -30,6 +30,7 @@ world); observations of length O, the table in ``formation_np.env``, unbounded e
 velocity state q (|q_k| <= v_max, m/s, limit (17)) and the unicycle's cos / sin heading entries.
 ``infos[agent]``: "nearest" (m, distance to the nearest other robot), "error" (m, Euclidean
 distance to the desired position of Eq. (15)), "collided" (bool).
+``state()``: the joint observation (N O,) float32, for centralised critics (MAPPO, QMIX).
 
 PettingZoo and gymnasium are optional: importing ``formation_np`` never imports them, and this
 module fails with one line saying what to install when they are missing.
@@ -119,6 +120,8 @@ class FormationParallelEnv(ParallelEnv):
                             for a in self.possible_agents}
         self._act_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
                             for a in self.possible_agents}
+        # the global state of centralised critics (MAPPO, QMIX): every robot's observation
+        self.state_space = gymnasium.spaces.Box(np.tile(low, N), np.tile(high, N), dtype=np.float32)
         self._history = None
 
     # ---- spaces ---------------------------------------------------------------------------
@@ -129,6 +132,11 @@ class FormationParallelEnv(ParallelEnv):
     def action_space(self, agent):
         """The Box of one robot's action, [-1, 1]^2 float32 (Eq. (1) in units of a_max)."""
         return self._act_spaces[self._agent(agent)]
+
+    def state(self) -> np.ndarray:
+        """The global state for centralised critics, (N O,) float32: the observations of
+        robot_0 .. robot_{N-1} joined, the observation part of MADDPG's critic input, Eq. (9)."""
+        return self.world.observe()[0].astype(np.float32).reshape(-1)
 
     # ---- reset and step -------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
@@ -195,9 +203,10 @@ class FormationParallelEnv(ParallelEnv):
         terminations = {ag: bool(terminal[0, self._index[ag]]) for ag in live}
         truncations = {ag: bool(ended[0]) and not terminations[ag] for ag in live}
         infos = self._infos(nearest, collided)
-        self._history["action"].append(a.copy())
-        self._history["reward"].append(reward.copy())
-        self._history["collided"].append(info["collided"].copy())
+        if self.render_mode is not None:
+            self._history["action"].append(a.copy())
+            self._history["reward"].append(reward.copy())
+            self._history["collided"].append(info["collided"].copy())
         self._record()
         if ended[0]:
             self.agents = []
@@ -255,6 +264,9 @@ class FormationParallelEnv(ParallelEnv):
                      "collided": bool(collided[self._index[ag]])} for ag in self.agents}
 
     def _record(self) -> None:
+        """Keep the state of this step for render()'s trails (only when there is a render_mode)."""
+        if self.render_mode is None:
+            return
         w, h = self.world, self._history
         h["p"].append(w.p.copy())
         h["theta"].append(w.theta.copy())

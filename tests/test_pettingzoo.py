@@ -61,6 +61,17 @@ def test_spaces_and_observations_agree(pz):
         obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
 
 
+def test_state_is_the_joint_observation(pz):
+    from pettingzoo.test.state_test import test_parallel_env as parallel_state_test
+    env = pz.parallel_env(max_steps=5)
+    parallel_state_test(env)
+    obs, _ = env.reset(seed=2)
+    obs, *_ = env.step({a: np.full(2, 0.5) for a in env.agents})
+    joint = np.concatenate([obs[a] for a in env.possible_agents])
+    assert env.state().dtype == np.float32 and np.array_equal(env.state(), joint)
+    assert env.state_space.contains(env.state())
+
+
 def test_shipped_policy_through_the_adapter_matches_evaluate_rollout(pz):
     policy, cfg, _ = load_policy(shipped_checkpoint("unicycle"))
     sc = paper_scenario()
