@@ -251,8 +251,15 @@ else:
               f"best random-start success {best}")
 
 # %% [markdown]
-# `figures/README.md` and `figures/ablation.json` say what these runs show and what they
-# cannot (three seeds an arm tell large effects from run-to-run variation, not small ones).
+# **What it shows** (measured; `figures/horizon.md` has every run's numbers on unseen starts):
+# about 80 % of each critic target is bootstrapped, and the estimates move it by about 3 % —
+# yet the three arms learn equally fast and all reach 96-100 % of random starts, calm. Even
+# critics that see nothing of the other robots do as well. On this task, where every robot
+# already observes the others' relative positions and velocities and all four solve the same
+# symmetric problem, neither estimating nor knowing the others' policies buys anything
+# measurable; estimation costs nothing either. **What it cannot show:** three seeds an arm
+# resolve differences of about 5 points of success, not 1-2; and a task in which robots must
+# coordinate on something they cannot observe would be the real test of the paper's claim.
 #
 # > **What the paper does not say.** How long training takes and which checkpoint to keep. The
 # > paper reports 500,000 episodes; here a few hundred thousand transitions (a few thousand
