@@ -184,7 +184,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.seeds > 100:
         raise ValueError(f"--seeds must be at most 100, got {args.seeds}")
-    import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
+    cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
     out, seeds = cli.output_dir(args.out), list(range(args.seeds))
     cli.output_file(args.figure, "--figure")
     cli.output_file(args.json, "--json")

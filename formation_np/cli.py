@@ -50,6 +50,13 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")
 
 
+def file_backend() -> None:
+    """Draw to files only (matplotlib's Agg backend). The CLIs call this in their main(), never
+    at import: a notebook that imports the package keeps its inline backend."""
+    import matplotlib.pyplot as plt
+    plt.switch_backend("Agg")
+
+
 def fail(prog: str, message) -> int:
     """Print the one-line error ``prog: error: message`` and return exit code 2."""
     print(f"{prog}: error: {' '.join(str(message).split())}", file=sys.stderr)

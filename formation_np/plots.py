@@ -6,8 +6,8 @@ Robots are labelled robot1..robot4 as in the paper.
 """
 from __future__ import annotations
 
-# No matplotlib.use() here: the backend is the caller's choice (a notebook's inline backend, the
-# CLIs' Agg, which they select in their main()).
+# No backend is chosen here: that is the caller's choice (a notebook's inline backend, or the
+# CLIs' Agg, which they select in their main() through cli.file_backend()).
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure

@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     if args.fig not in FIGURES:
         print(f"error: unknown figure {args.fig!r}; valid: {', '.join(FIGURES)}", file=sys.stderr)
         return 2
-    import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
+    cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
     import matplotlib.pyplot as plt
 
     from formation_np import plots

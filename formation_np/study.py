@@ -502,7 +502,7 @@ def main(argv=None) -> int:
                          "and export them into --runs")
     ap.add_argument("--jobs", type=cli.positive_int, default=2)
     args = ap.parse_args(argv)
-    import matplotlib; matplotlib.use("Agg")  # a CLI draws to files only (not at import: notebooks)
+    cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
 
     from formation_np.ablation import run_all
 
