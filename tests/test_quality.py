@@ -171,3 +171,18 @@ def test_close_pair_starts_put_one_pair_inside_the_safe_distance_and_no_closer()
     env.reset(np.random.default_rng(1))
     frac = (nearest_distances(env.p).min(1) < 0.8).mean()
     assert 0.4 < frac < 0.6
+
+
+def test_the_shipped_horizon_policy_meets_its_quality_targets():
+    """The numbers figures/horizon.md reports for the shipped horizon policy (deterministic
+    rollouts: exact to rounding, so the bounds below are the issue's targets, not loosened)."""
+    pol, cfg, _ = ev.load_policy(ev.shipped_checkpoint("horizon"))
+    assert cfg.gamma == 0.9 and cfg.policy_estimation and cfg.env.action == "velocity"
+    sc = paper_scenario()
+    paper = ev.metrics(ev.rollout(pol, sc, cfg.env, 200))
+    assert paper["final_error_max"] <= 0.05 and paper["min_pair_distance"] >= 0.45
+    p, th = ev.random_starts(np.random.default_rng(0), 100, sc, cfg.env)
+    rnd = ev.metrics(ev.rollout(pol, sc, cfg.env, 200, p, th))
+    assert rnd["success_rate"] >= 0.99
+    assert rnd["steady_speed_rms"] <= 0.005 and rnd["action_sign_flip_rate"] <= 0.10
+    assert rnd["path_length_ratio"] <= 1.2
