@@ -247,6 +247,9 @@ def main(argv=None) -> int:
                     help=f"a shipped policy: {' | '.join(SHIPPED)} (default: unicycle, or --robot's)")
     ap.add_argument("--scenario", default="paper",
                     help="paper | random | hard (the families of formation_np.hard_starts) | a scenario JSON file")
+    ap.add_argument("--formation", default=None, metavar="FILE",
+                    help="with --scenario random or hard: the formation (offsets, graph, limits) of this "
+                         "scenario file instead of the paper's, e.g. formation_np/scenarios/v5.json")
     ap.add_argument("--robot", default=None, choices=["unicycle", "point"],
                     help="the robot model (default: the one the policy was trained on)")
     ap.add_argument("--sense-noise", type=cli.finite_float, default=0.0, metavar="SIGMA",
@@ -270,11 +273,15 @@ def main(argv=None) -> int:
         policy, cfg, meta = load_policy(path)
         args.robot = args.robot or cfg.env.robot
         env_cfg = cfg.env.replace(robot=args.robot)
+        if args.formation is not None and args.scenario not in ("random", "hard"):
+            raise ValueError("--formation goes with --scenario random or hard (a file given to "
+                             "--scenario already holds its own formation)")
         if args.scenario in ("paper", "random", "hard"):
-            scenario = paper_scenario()
+            scenario = paper_scenario() if args.formation is None else load_scenario(args.formation)
         else:
             scenario = load_scenario(args.scenario)
-        if scenario.n_agents != meta["n_agents"]:
+        learned = args.controller == "learned"        # a baseline drives any number of robots
+        if learned and scenario.n_agents != meta["n_agents"]:
             raise ValueError(f"the scenario has {scenario.n_agents} robots, the policy was trained for {meta['n_agents']}")
         steps = args.steps if args.steps is not None else int(round(EVAL_SECONDS / env_cfg.dt))
         if steps < 1:
@@ -284,7 +291,7 @@ def main(argv=None) -> int:
         if args.shift is not None and max(map(abs, args.shift)) > 1e4:
             raise ValueError(f"--shift must lie within +-1e4 (m, m, rad), got {args.shift}")
         env_probe = FormationEnv(scenario, env_cfg)
-        if env_probe.obs_dim != meta["obs_dim"]:
+        if learned and env_probe.obs_dim != meta["obs_dim"]:
             raise ValueError(f"the policy observes {meta['obs_dim']} numbers, the {args.robot} "
                              f"world gives {env_probe.obs_dim}: use the checkpoint trained for it")
     except ValueError as e:

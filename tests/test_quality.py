@@ -186,3 +186,17 @@ def test_the_shipped_horizon_policy_meets_its_quality_targets():
     assert rnd["success_rate"] >= 0.99
     assert rnd["steady_speed_rms"] <= 0.005 and rnd["action_sign_flip_rate"] <= 0.10
     assert rnd["path_length_ratio"] <= 1.2
+
+
+def test_evaluate_formation_gives_random_starts_of_another_shape(capsys):
+    import json
+    from pathlib import Path
+    v5 = str(Path(ev.__file__).parent / "scenarios" / "v5.json")
+    # the shipped 4-robot policy cannot drive 5 robots: refused in one line, exit 2
+    assert ev.main(["--scenario", "random", "--formation", v5, "--episodes", "2", "--steps", "3"]) == 2
+    assert "5 robots" in capsys.readouterr().err
+    assert ev.main(["--scenario", "random", "--formation", v5, "--episodes", "3", "--steps", "3",
+                    "--controller", "orca", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 3
+    assert ev.main(["--formation", v5]) == 2                      # only with random or hard
+    assert "--formation" in capsys.readouterr().err
