@@ -24,8 +24,9 @@ How the episode ends, exactly as the training loop (``formation_np.train``) trea
   robot's own state is not terminal; train.py bootstraps it);
 * after that step ``agents`` is empty, as PettingZoo requires; call ``reset`` again.
 
-Spaces (gymnasium ``Box``, float32): actions [-1, 1]^2 (the policy output of Eq. (1), in units
-of ``a_max``, in the frame of the robot's reference estimate; values outside are clipped by the
+Spaces (gymnasium ``Box``, float32): actions [-1, 1]^2 (the policy output: the acceleration of
+Eq. (1) in units of ``a_max``, or with ``action="velocity"`` a velocity set-point in units of
+v_max; in the frame of the robot's reference estimate; values outside are clipped by the
 world); observations of length O, the table in ``formation_np.env``, unbounded except the own
 velocity state q (|q_k| <= v_max, m/s, limit (17)) and the unicycle's cos / sin heading entries.
 ``infos[agent]``: "nearest" (m, distance to the nearest other robot), "error" (m, Euclidean
