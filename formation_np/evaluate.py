@@ -20,7 +20,7 @@ import numpy as np
 
 from formation_np import cli
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv, pair_distances
+from formation_np.env import FormationEnv, observation_slices, pair_distances
 from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions
 
 SUCCESS_TOL = 0.1
@@ -158,7 +158,6 @@ def with_noise(policy, n_agents: int, robot: str, rng: np.random.Generator, sens
     """Wrap a policy with Gaussian sensing noise of std ``sense`` (m) on every observed position
     (the error to the target and the relative positions) and actuation noise of std ``act``
     (in units of a_max) on its output."""
-    from formation_np.env import observation_slices
     sl = observation_slices(n_agents, observation, robot)
     names = [n for n in ("error", "rel_pos", "pos") if n in sl]
 
