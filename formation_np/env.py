@@ -105,8 +105,7 @@ def close_pair(rng: np.random.Generator, p: np.ndarray, half_width: float, max_t
         ang = rng.uniform(-np.pi, np.pi)
         q = p.copy()
         q[j] = p[i] + rng.uniform(*CLOSE_PAIR) * np.array([np.cos(ang), np.sin(ang)])
-        d = np.linalg.norm(q[:, None] - q[None], axis=-1) + np.eye(N) * 1e9
-        if np.all(np.abs(q[j]) <= half_width) and d.min() >= CLOSE_PAIR[0]:
+        if np.all(np.abs(q[j]) <= half_width) and nearest_distances(q[None]).min() >= CLOSE_PAIR[0]:
             return q
     return p
 

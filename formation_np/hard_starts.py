@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from formation_np.consensus import desired_positions
+from formation_np.env import nearest_distances
 from formation_np.scenario import Scenario
 
 MIN_SEPARATION = 0.8
@@ -58,13 +60,12 @@ def _rot(theta: float) -> np.ndarray:
 def targets(scenario: Scenario, reference=None) -> np.ndarray:
     """Desired positions (N, 2) of Eq. (15) around ``reference`` (default the scenario's)."""
     ref = scenario.reference if reference is None else np.asarray(reference, float)
-    return ref[:2] + scenario.offsets @ _rot(ref[2]).T
+    return desired_positions(np.broadcast_to(ref, (scenario.n_agents, 3)), scenario.offsets)
 
 
 def min_pair(p: np.ndarray) -> float:
     """Smallest distance between two robots of one start p (N, 2), m."""
-    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
-    return float(d[~np.eye(len(p), dtype=bool)].min())
+    return float(nearest_distances(p[None]).min())
 
 
 def _draw(rng, k, make, separation, max_tries=1000) -> np.ndarray:

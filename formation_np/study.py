@@ -160,6 +160,15 @@ def _missing(name: str) -> str:
     return f"{name} ({NOT_SHIPPED})"
 
 
+def _measure_all(ctrl: dict, row: dict, measure) -> list:
+    """One row per controller of ``ctrl`` ({name: (policy, env_cfg)}): ``row``, the controller's
+    name and the cells ``measure(policy, env_cfg)`` returns; a controller without a policy gets
+    only its name, marked not shipped."""
+    return [{**row, "controller": _missing(name)} if pol is None
+            else {**row, "controller": name, **measure(pol, cfg)}
+            for name, (pol, cfg) in ctrl.items()]
+
+
 # ---- the sections: each returns its Markdown lines and its rows -----------------------------
 # A row is a dict of table cells plus "section" and "condition" (what was varied), which the
 # closing notes group by; metrics of a controller that is not shipped are absent ("—").
@@ -169,16 +178,13 @@ def section_random(k: int, sc: Scenario) -> tuple[list, list]:
     rows = []
     for robot in ("unicycle", "point"):
         p, th = random_starts(np.random.default_rng(0), k, sc, reference_env(robot))
-        for name, (pol, cfg) in controllers(robot).items():
-            row = {"section": "random", "condition": f"{robot}, random starts", "robot": robot,
-                   "controller": name}
-            if pol is None:
-                rows.append({**row, "controller": _missing(name)})
-                continue
+
+        def measure(pol, cfg):
             a, b = run(pol, sc, cfg), run(pol, sc, cfg, p, th)
-            rows.append({**row, "paper: final error max": a["final_error_max"],
-                         "paper: min pair": a["min_pair_distance"], "success_rate": b["success_rate"],
-                         **{f"random: {c}": b[c] for c in KEYS[:5] + QUALITY}})
+            return {"paper: final error max": a["final_error_max"], "paper: min pair": a["min_pair_distance"],
+                    "success_rate": b["success_rate"], **{f"random: {c}": b[c] for c in KEYS[:5] + QUALITY}}
+        rows += _measure_all(controllers(robot), {"section": "random", "condition": f"{robot}, random starts",
+                                                  "robot": robot}, measure)
     cols = (["robot", "controller", "paper: final error max", "paper: min pair"]
             + [f"random: {c}" for c in KEYS[:5] + QUALITY])
     md = ["## a, b. The paper's start and random starts", "",
@@ -202,18 +208,14 @@ def section_noise(k: int, sc: Scenario, out: Path) -> tuple[list, list]:
     ctrl = controllers("unicycle")
     p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
     for sense, act in NOISE:
-        for name, (pol, cfg) in ctrl.items():
-            row = {"section": "noise", "condition": f"sensing {sense} m, actuation {act}",
-                   "sensing sigma (m)": sense, "actuation sigma": act, "controller": name}
-            if pol is None:
-                rows.append({**row, "controller": _missing(name)})
-                continue
-            noisy = with_noise(pol, sc.n_agents, cfg.robot, np.random.default_rng(1), sense, act,
-                               observation=cfg.observation)
-            m = run(noisy, sc, cfg, p, th)
-            rows.append({**row, **m})
-            if act == 0.0:
-                curves.setdefault(name, []).append((sense, m["success_rate"]))
+        def measure(pol, cfg):
+            return run(with_noise(pol, sc.n_agents, cfg.robot, np.random.default_rng(1), sense, act,
+                                  observation=cfg.observation), sc, cfg, p, th)
+        rows += _measure_all(ctrl, {"section": "noise", "condition": f"sensing {sense} m, actuation {act}",
+                                    "sensing sigma (m)": sense, "actuation sigma": act}, measure)
+    for r in rows:
+        if r["actuation sigma"] == 0.0 and "success_rate" in r:
+            curves.setdefault(r["controller"], []).append((r["sensing sigma (m)"], r["success_rate"]))
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for name, pts in curves.items():
         ax.plot(*zip(*pts), "o-", label=name)
@@ -246,13 +248,9 @@ def section_moving(k: int) -> tuple[list, list]:
         base_env = ctrl[BASELINES[0]][1]
         ctrl.update({name + NO_FF: entry for name, entry in
                      baselines(base_env, moving, feedforward=False).items()})
-        for name, (pol, cfg) in ctrl.items():
-            row = {"section": "moving", "condition": f"reference velocity {vel}",
-                   "reference velocity (m/s, m/s, rad/s)": str(vel), "controller": name}
-            if pol is None:
-                rows.append({**row, "controller": _missing(name)})
-                continue
-            rows.append({**row, **run(pol, moving, cfg, p, th)})
+        rows += _measure_all(ctrl, {"section": "moving", "condition": f"reference velocity {vel}",
+                                    "reference velocity (m/s, m/s, rad/s)": str(vel)},
+                             lambda pol, cfg: run(pol, moving, cfg, p, th))
     md = ["## d. A moving reference (random starts)", "",
           "The reference moves at (v_x, v_y, ω). PD and ORCA get the desired point's velocity "
           "v_d = R(-θ_c) v_xy + ω J f_i as feed-forward (`baselines.ReferenceFeedForward`; ORCA "
@@ -274,13 +272,9 @@ def section_links(k: int, sc: Scenario) -> tuple[list, list]:
     p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
     for drop, switch in LINKS:
         ctrl = controllers("unicycle", initial_estimate="own", link_dropout=drop, switch_every=switch)
-        for name, (pol, cfg) in ctrl.items():
-            row = {"section": "links", "condition": f"link dropout {drop}, switch every {switch}",
-                   "link dropout": drop, "switch every (steps)": switch, "controller": name}
-            if pol is None:
-                rows.append({**row, "controller": _missing(name)})
-                continue
-            rows.append({**row, **run(pol, sc, cfg, p, th)})
+        rows += _measure_all(ctrl, {"section": "links", "condition": f"link dropout {drop}, switch every {switch}",
+                                    "link dropout": drop, "switch every (steps)": switch},
+                             lambda pol, cfg: run(pol, sc, cfg, p, th))
     md = ["## e. Consensus from the robots' own estimates over unreliable links (random starts)", "",
           "Each robot starts estimating the reference at its own position and heading; robot 1 sees "
           "the true reference.", "",
@@ -294,18 +288,14 @@ def section_hard(sc: Scenario, k: int = 20, seed: int = 0) -> tuple[list, list]:
     per family and overall, for every controller of both robot models."""
     from formation_np.hard_starts import FAMILIES
     rows = []
+    def measure(pol, cfg):
+        h = evaluate_hard(pol, sc, cfg, int(round(EVAL_SECONDS / cfg.dt)), seed, k)
+        fam = {f: h["families"][f]["success_rate"] for f in FAMILIES}
+        return {**fam, "worst family": min(FAMILIES, key=fam.get), "success_rate": h["success_rate"],
+                "collision_rate": h["collision_rate"], "min_pair_distance": h["min_pair_distance"]}
     for robot in ("unicycle", "point"):
-        for name, (pol, cfg) in controllers(robot).items():
-            row = {"section": "hard", "condition": f"{robot}, hard starts", "robot": robot,
-                   "controller": name}
-            if pol is None:
-                rows.append({**row, "controller": _missing(name)})
-                continue
-            h = evaluate_hard(pol, sc, cfg, int(round(EVAL_SECONDS / cfg.dt)), seed, k)
-            rows.append({**row, **{f: h["families"][f]["success_rate"] for f in FAMILIES},
-                         "worst family": min(FAMILIES, key=lambda f: h["families"][f]["success_rate"]),
-                         "success_rate": h["success_rate"], "collision_rate": h["collision_rate"],
-                         "min_pair_distance": h["min_pair_distance"]})
+        rows += _measure_all(controllers(robot), {"section": "hard", "condition": f"{robot}, hard starts",
+                                                  "robot": robot}, measure)
     md = ["## Hard starts (`python -m formation_np.evaluate --scenario hard`)", "",
           f"Success per family of `formation_np.hard_starts` ({k} starts a family, seed {seed}) and "
           "overall.", "",
