@@ -300,6 +300,11 @@ class TrainConfig:
     swings between checkpoints)."""
     dtype: str = "float32"
     """Floating-point type of the networks during training ("float32" or "float64")."""
+    processes: int = 2
+    """1: the whole update in this process; 2: the approximators' update, Eq. (12), in a worker
+    process on a second core, beside the critics' and actors' (formation_np.parallel). The
+    results are the same bit for bit; only the speed differs (and the machine needs two cores
+    to gain)."""
 
     def __post_init__(self):
         _check_types(self)
@@ -316,6 +321,8 @@ class TrainConfig:
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         _choice("critic_input", self.critic_input, ("joint", "own"))
+        if self.processes not in (1, 2):
+            raise ValueError(f"processes must be 1 or 2, got {self.processes!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         if not self.noise_start >= 0 or not self.noise_end >= 0:

@@ -130,17 +130,28 @@ class MADDPG:
             out["approx"] = self._approx_loss(xo, act)                    # 1. Eq. (12)
             self._step("approx", out["approx"])
         y = self._critic_target(xn, rew, done)                            # 2. Eq. (13)
+        a_new = self._critics_then_actors(xo, act, y, out)                # 3., 4. Eqs. (11), (10)
+        self._finish(out, a_new, NETWORKS)                                # 5. targets
+        return out
+
+    def _critics_then_actors(self, xo: np.ndarray, act: np.ndarray, y: np.ndarray, out: dict):
+        """Steps 3 and 4 of :meth:`update`; the losses go into ``out``. Returns the actors' new
+        actions (N, S, A). The actors' step reads the critics just updated, so it comes second."""
         out["critic"], out["q"] = self._critic_loss(xo, act, y)           # 3. Eq. (11)
         self._step("critics", out["critic"])
         out["actor"], a_new = self._actor_loss(xo, act)                   # 4. Eq. (10)
         self._step("actors", out["actor"])
+        return a_new
+
+    def _finish(self, out: dict, a_new: np.ndarray, names) -> None:
+        """The end of :meth:`update`: how well the approximators know the others, the soft
+        updates of the targets of ``names``, the update count."""
         if self.config.policy_estimation:
             true = np.take(a_new, self.modelled, axis=0).transpose(0, 2, 1)    # (N(N-1), A, S)
             err = np.abs(self._approx_mean - true)
             out["approx_error"] = float(err.sum()) / err.size
-        self._soft_updates()                                              # 5. targets
+        self._soft_updates(names)
         self.updates += 1
-        return out
 
     # The public loss methods take observations (S, N, O) and check them; update() calls their
     # private twins with the observations already carrying their ones column (S, N, O + 1).
@@ -177,8 +188,8 @@ class MADDPG:
                              f"got {getattr(obs, 'shape', type(obs).__name__)}")
         return obs
 
-    def _soft_updates(self) -> None:
-        for name in NETWORKS:
+    def _soft_updates(self, names=NETWORKS) -> None:
+        for name in names:
             net = getattr(self, name)                                     # spent gradients = scratch
             soft_update(self.targets[name].params, net.params, self.config.tau, buf=net.grads)
 

@@ -65,6 +65,7 @@ from formation_np.config import DEFAULT_PRESET, PRESETS, EnvConfig, TrainConfig,
 from formation_np.env import FormationEnv, observation_slices
 from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
 from formation_np.maddpg import MADDPG, NonFiniteLossError
+from formation_np.parallel import ParallelMADDPG
 from formation_np.replay import ReplayBuffer
 from formation_np.scenario import Scenario, load_scenario, paper_scenario
 
@@ -341,7 +342,8 @@ def save_state(path: Path, agent: MADDPG, cfg: TrainConfig, env: FormationEnv, b
 
 
 def _config_differences(a: TrainConfig, b: TrainConfig) -> list:
-    out = [f.name for f in fields(a) if f.name not in ("env", "total_transitions") and getattr(a, f.name) != getattr(b, f.name)]
+    # the budget may grow on resume; the processes do not change the numbers
+    out = [f.name for f in fields(a) if f.name not in ("env", "total_transitions", "processes") and getattr(a, f.name) != getattr(b, f.name)]
     return out + [f"env.{f.name}" for f in fields(a.env) if getattr(a.env, f.name) != getattr(b.env, f.name)]
 
 
@@ -526,7 +528,16 @@ def _train_locked(cfg, scenario, seed, out, resume, progress, progress_every, sa
             for name in ("resume.npz", "final.npz", "best.npz"):     # not match the new logs)
                 if (out / name).is_file() or (out / name).is_symlink():
                     (out / name).unlink()
-    agent = MADDPG(env.N, env.obs_dim, env.act_dim, cfg, rng)
+    agent = (ParallelMADDPG if cfg.processes == 2 else MADDPG)(env.N, env.obs_dim, env.act_dim, cfg, rng)
+    try:
+        return _train_agent(agent, cfg, scenario, seed, out, resume, progress, progress_every,
+                            save_replay, rng, env)
+    finally:
+        if isinstance(agent, ParallelMADDPG):
+            agent.close()           # the agent stays usable: later updates run in this process
+
+
+def _train_agent(agent, cfg, scenario, seed, out, resume, progress, progress_every, save_replay, rng, env):
     res = TrainResult(agent)
     buf = ReplayBuffer(cfg.buffer_size, env.N, env.obs_dim, env.act_dim, np.dtype(cfg.dtype))
     with_replay = _replay_decision(save_replay, cfg, buf)

@@ -1,0 +1,346 @@
+"""The approximators' update on the second core: one worker process over shared memory.
+
+Why it can run beside the rest of an update (:meth:`formation_np.maddpg.MADDPG.update`):
+
+* step 1, the approximators' fit of Eq. (12) and its Adam step, reads only the replayed
+  (o_j, a_j) and writes only the approximators and their Adam moments;
+* steps 2-4 (critic targets (13), critics (11), actors (10)) never read the *live*
+  approximators: the critic targets read the *target* approximators, which change only in step
+  5, the soft updates, at the end of the update.
+
+So while this process computes the critic targets, the critics and the actors, a second process
+fits the approximators. One update, main process on the left::
+
+    write (o, a) into shared memory, "go" ---------->  Eq. (12) forward and backward,
+    critic targets, Eq. (13): read the target          clip, Adam step
+      approximators
+    "targets read" --------------------------------->  soft update of the target approximators
+    critics (11), actors (10), clip, Adam,             (waits for "targets read": it must not
+      soft updates of their targets                     change them while (13) reads them)
+    wait <------------------------------------------  "done": the loss, the approximators'
+                                                        mean actions (for approx_error)
+
+Each side does exactly the arithmetic the one-process update does, on the same arrays, in the
+same order, and the two never write what the other reads in between: the result is bit for bit
+the one-process result, whichever side finishes first (``tests/test_parallel.py``).
+
+The worker is a fresh ``python -m formation_np.parallel`` process (not a fork: safe beside
+threads, in notebooks, on macOS, and in scripts without an ``if __name__ == "__main__"`` guard).
+It builds its own :class:`MADDPG` and points its approximators, their targets and their Adam
+moments at the shared block; the minibatch and the results pass through the same block; the
+messages are 16 bytes on its stdin and a pipe of its own (a message costs ~12 us to wake a
+waiting process, measured).
+"""
+from __future__ import annotations
+
+import json
+import math
+import mmap
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+import weakref
+
+import numpy as np
+
+from formation_np.config import TrainConfig
+from formation_np.maddpg import MADDPG, NonFiniteLossError
+from formation_np.nn import MLP
+from formation_np.optim import soft_update
+
+GO, TARGETS_READ, QUIT = 1, 2, 3
+_MSG = struct.Struct("<iiq")            # command, batch size S, Adam's step count before the step
+_REPLY = struct.Struct("<iid")          # status (0 ok, 1 non-finite loss), unused, loss
+_ALIGN = 64                             # every array starts on its own cache line
+
+
+def layout(n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig) -> dict:
+    """The shared block's arrays: name -> (shape, offset in bytes); and "size" in bytes.
+
+    The per-batch arrays are sized for ``config.batch_size``; a smaller batch uses their start.
+    """
+    N, O, A, S = n_agents, obs_dim, act_dim, config.batch_size
+    K = N * (N - 1)
+    P = sum(i * o + o for i, o in zip((O, *config.hidden), (*config.hidden, 2 * A)))
+    shapes = {"approx.params": (K, P), "approx.target": (K, P), "approx.M": (K, P),
+              "approx.V": (K, P), "xo": (S * N * (O + 1),), "act": (S * N * A,),
+              "mean": (K * A * S,)}
+    item = np.dtype(config.dtype).itemsize
+    out, off = {}, 0
+    for name, shape in shapes.items():
+        out[name] = (shape, off)
+        off += -(-math.prod(shape) * item // _ALIGN) * _ALIGN
+    out["size"] = off
+    return out
+
+
+def _views(buf, lay: dict, dtype) -> dict:
+    return {name: np.ndarray(v[0], dtype, buf, v[1]) for name, v in lay.items() if name != "size"}
+
+
+def _adopt(agent: MADDPG, views: dict, copy: bool) -> None:
+    """Point the approximators, their targets and their Adam moments at the shared ``views``
+    (copying the current values in first if ``copy``)."""
+    opt = agent.opts["approx"]
+    for arr, key in ((agent.approx.params, "approx.params"),
+                     (agent.targets["approx"].params, "approx.target"),
+                     (opt._M, "approx.M"), (opt._V, "approx.V")):
+        if copy:
+            views[key][...] = arr
+    for net, key in ((agent.approx, "approx.params"), (agent.targets["approx"], "approx.target")):
+        _adopt_params(net, views[key])
+    opt.params, opt._M, opt._V = agent.approx.params, views["approx.M"], views["approx.V"]
+
+
+def _adopt_params(net: MLP, block: np.ndarray) -> None:
+    net.params = block
+    net.layers, net.weights, net.biases = net._views(block)
+
+
+def _read(fd: int, n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        part = os.read(fd, n - len(data))
+        if not part:
+            return data
+        data += part
+    return data
+
+
+class ApproxWorker:
+    """The main process's end of the worker: starts it, hands it updates, collects the results.
+
+    Parameters
+    ----------
+    agent : the learner whose approximators the worker takes over (their arrays move into
+        shared memory; the agent keeps reading and writing them as before)
+    """
+
+    def __init__(self, agent: MADDPG):
+        cfg = agent.config
+        self.max_batch = cfg.batch_size
+        lay = layout(agent.N, agent.O, agent.A, cfg)
+        # the shared block: an unnamed file mapped by both processes (nothing to clean up: the
+        # memory goes when the last mapping does), passed to the worker as an open descriptor
+        with tempfile.TemporaryFile(dir="/dev/shm" if os.path.isdir("/dev/shm") else None) as f:
+            f.truncate(lay["size"])
+            block = mmap.mmap(f.fileno(), lay["size"])
+            self.views = _views(block, lay, agent.actors.dtype)
+            _adopt(agent, self.views, copy=True)
+            self._start(agent, f.fileno(), lay["size"])
+
+    def _start(self, agent: MADDPG, block_fd: int, size: int) -> None:
+        self._pending = 0                        # messages sent that still owe their reply
+        spec = {"fd": block_fd, "size": size, "n_agents": agent.N, "obs_dim": agent.O,
+                "act_dim": agent.A, "config": _config_json(agent.config)}
+        reply_r, reply_w = os.pipe()
+        # one BLAS thread (this process has the other core), and this very formation_np
+        # importable even when it was found through a sys.path entry of this process only
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+               "MKL_NUM_THREADS": "1", "PYTHONPATH": path}
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "formation_np.parallel", str(reply_w)],
+            stdin=subprocess.PIPE, pass_fds=(reply_w, block_fd), env=env,
+            start_new_session=True)              # Ctrl-C goes to us, not the worker: see serve()
+        os.close(reply_w)
+        self._out, self._in = self._proc.stdin.fileno(), reply_r
+        # stops the worker and frees the block on close(), garbage collection or exit
+        self._closer = weakref.finalize(self, _shutdown, self._proc, reply_r)
+        os.write(self._out, (json.dumps(spec) + "\n").encode())
+        if _read(self._in, 5) != b"ready":
+            self.close()
+            raise RuntimeError("the approximators' worker process did not start "
+                               "(its error, if any, is printed above)")
+
+    def go(self, xo: np.ndarray, act: np.ndarray, adam_t: int) -> None:
+        """Start step 1 on (o, a): xo (S, N, O + 1) with its ones column, act (S, N, A)."""
+        S = xo.shape[0]
+        self.views["xo"][:xo.size] = xo.reshape(-1)
+        self.views["act"][:act.size] = act.reshape(-1)
+        self._send(GO, S, adam_t)
+
+    def targets_read(self) -> None:
+        """Tell the worker that the critic targets have read the target approximators."""
+        self._send(TARGETS_READ)
+
+    def wait(self, S: int, K: int, A: int) -> tuple[float, bool, np.ndarray]:
+        """Wait for the worker's reply: (loss, finite, the approximators' mean actions
+        (K, A, S), a view of the shared block)."""
+        data = _read(self._in, _REPLY.size)
+        self._pending = 0
+        if len(data) < _REPLY.size:
+            code = self._proc.poll()
+            raise RuntimeError(f"the approximators' worker process ended (exit code {code}); "
+                               "its error, if any, is printed above")
+        status, _, loss = _REPLY.unpack(data)
+        return loss, status == 0, self.views["mean"][:K * A * S].reshape(K, A, S)
+
+    def drain(self) -> None:
+        """After an error between :meth:`go` and :meth:`wait`: finish the handshake so that the
+        worker is ready for the next update."""
+        if self._pending == 1:
+            self.targets_read()
+        if self._pending:
+            self.wait(0, 0, 0)
+
+    def _send(self, cmd: int, S: int = 0, t: int = 0) -> None:
+        try:
+            os.write(self._out, _MSG.pack(cmd, S, t))
+        except (BrokenPipeError, OSError):
+            raise RuntimeError(f"the approximators' worker process ended (exit code "
+                               f"{self._proc.poll()}); its error, if any, is printed above") from None
+        self._pending += cmd in (GO, TARGETS_READ)
+
+    def close(self) -> None:
+        """Stop the worker (the shared block stays mapped here while the agent uses it)."""
+        self._closer()
+
+
+def _shutdown(proc, fd) -> None:
+    try:
+        proc.stdin.write(_MSG.pack(QUIT, 0, 0))
+        proc.stdin.close()
+    except (OSError, ValueError):
+        pass
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    try:
+        os.close(fd)
+    except OSError:
+        pass
+
+
+def _config_json(cfg: TrainConfig) -> str:
+    from formation_np.checkpoint import config_to_json
+    return config_to_json(cfg)
+
+
+class ParallelMADDPG(MADDPG):
+    """:class:`MADDPG` whose approximators learn in a worker process, on the other core.
+
+    Same constructor, same results bit for bit (``tests/test_parallel.py``); call :meth:`close`
+    (or use it as a context manager) to stop the worker, after which it updates in this process.
+    Without policy estimation there is nothing to hand over, and it is plain :class:`MADDPG`;
+    if the worker cannot start (a system without ``pass_fds``), a RuntimeWarning says so and
+    it is plain :class:`MADDPG` too. An update that raises (a non-finite loss) stops part-way,
+    as in one process, except that the approximators have taken all of their step, soft update
+    included.
+    """
+
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig,
+                 rng: np.random.Generator):
+        super().__init__(n_agents, obs_dim, act_dim, config, rng)
+        self.worker = None
+        if config.policy_estimation:
+            try:
+                self.worker = ApproxWorker(self)
+            except (OSError, RuntimeError, ValueError) as e:
+                # e.g. no shared memory or no pass_fds on this system: the same numbers, slower
+                warnings.warn(f"the approximators' worker process could not start ({e}); "
+                              "updating them in this process", RuntimeWarning, stacklevel=2)
+
+    def update(self, batch) -> dict:
+        obs, act, rew, next_obs, done = self._as_batch(batch)
+        S = obs.shape[0]
+        if self.worker is None or S > self.worker.max_batch:
+            return super().update(batch)     # the same update in this process, on the same arrays
+        xo, xn = self._with_ones(obs), self._with_ones(next_obs)
+        opt = self.opts["approx"]
+        self.worker.go(xo, act, opt.t)                                    # 1. Eq. (12), there
+        try:
+            y = self._critic_target(xn, rew, done)                        # 2. Eq. (13)
+            self.worker.targets_read()
+            rest = {}
+            a_new = self._critics_then_actors(xo, act, y, rest)           # 3., 4.
+        except BaseException:
+            self.worker.drain()
+            raise
+        self._soft_updates(("actors", "critics"))                         # 5. (the worker does
+        loss, finite, self._approx_mean = self.worker.wait(S, self.approx.K, self.A)  # the rest)
+        if not finite:
+            self._step("approx", loss)        # raises NonFiniteLossError, as in one process
+        opt.t += 1                            # the worker took this step on the shared arrays
+        out = {"approx": loss, **rest}
+        self._finish(out, a_new, ())
+        return out
+
+    def close(self) -> None:
+        """Stop the worker; later updates run in this process (on the same arrays)."""
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ---- the worker process --------------------------------------------------------------------
+def serve(reply_fd: int) -> int:
+    """The worker's loop (``python -m formation_np.parallel FD``): commands on stdin, replies on
+    ``FD``. Ends at QUIT or when the main process goes (its stdin closes)."""
+    import signal
+    # a Ctrl-C or SIGTERM is the main process's to handle (it saves and stops); the worker
+    # ends when the main process closes its end of the pipe
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    fin = sys.stdin.buffer.raw.fileno() if hasattr(sys.stdin.buffer, "raw") else 0
+    line = b""
+    while not line.endswith(b"\n"):
+        part = os.read(fin, 65536)
+        if not part:
+            return 0
+        line += part
+    spec = json.loads(line)
+    from formation_np.checkpoint import config_from_json
+    cfg = config_from_json(spec["config"])
+    N, O, A = spec["n_agents"], spec["obs_dim"], spec["act_dim"]
+    block = mmap.mmap(spec["fd"], spec["size"])
+    os.close(spec["fd"])
+    agent = MADDPG(N, O, A, cfg, np.random.default_rng(0))   # its weights come from the block
+    views = _views(block, layout(N, O, A, cfg), agent.actors.dtype)
+    _adopt(agent, views, copy=False)
+    opt, K = agent.opts["approx"], agent.approx.K
+    # the tests slow the worker down with this, to show the numbers do not depend on timing
+    delay = float(os.environ.get("FORMATION_NP_WORKER_DELAY", "0"))
+    os.write(reply_fd, b"ready")
+    while True:
+        msg = _read(fin, _MSG.size)
+        if len(msg) < _MSG.size:
+            break
+        cmd, S, t = _MSG.unpack(msg)
+        if cmd != GO:
+            break
+        if delay:
+            time.sleep(delay)
+        xo = views["xo"][:S * N * (O + 1)].reshape(S, N, O + 1)
+        act = views["act"][:S * N * A].reshape(S, N, A)
+        loss = agent._approx_loss(xo, act)
+        finite = math.isfinite(loss)
+        if finite:                       # (a non-finite loss takes no step, as in one process)
+            opt.t = t
+            agent._step("approx", loss)
+        cmd, _, _ = _MSG.unpack(_read(fin, _MSG.size) or _MSG.pack(QUIT, 0, 0))
+        if cmd != TARGETS_READ:
+            break
+        if finite:
+            soft_update(agent.targets["approx"].params, agent.approx.params, cfg.tau,
+                        buf=agent.approx.grads)
+        views["mean"][:K * A * S] = agent._approx_mean.reshape(-1)
+        os.write(reply_fd, _REPLY.pack(0 if finite else 1, 0, loss))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(serve(int(sys.argv[1])))
