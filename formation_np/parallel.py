@@ -295,6 +295,8 @@ def serve(reply_fd: int) -> int:
     # ends when the main process closes its end of the pipe
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    from formation_np.runtime import keep_freed_memory
+    keep_freed_memory()          # as the CLIs do: freed activations are reused, not re-faulted
     fin = sys.stdin.buffer.raw.fileno() if hasattr(sys.stdin.buffer, "raw") else 0
     line = b""
     while not line.endswith(b"\n"):
