@@ -134,12 +134,15 @@ class MADDPG:
         self._finish(out, a_new, NETWORKS)                                # 5. targets
         return out
 
-    def _critics_then_actors(self, xo: np.ndarray, act: np.ndarray, y: np.ndarray, out: dict):
+    def _critics_then_actors(self, xo: np.ndarray, act: np.ndarray, y: np.ndarray, out: dict,
+                             critic_forward=None, actor_forward=None):
         """Steps 3 and 4 of :meth:`update`; the losses go into ``out``. Returns the actors' new
-        actions (N, S, A). The actors' step reads the critics just updated, so it comes second."""
-        out["critic"], out["q"] = self._critic_loss(xo, act, y)           # 3. Eq. (11)
+        actions (N, S, A). The actors' step reads the critics just updated, so it comes second.
+        (The forward passes of the critics and the actors, which read no critic step, may have
+        been made ahead: formation_np.parallel.)"""
+        out["critic"], out["q"] = self._critic_loss(xo, act, y, critic_forward)   # 3. Eq. (11)
         self._step("critics", out["critic"])
-        out["actor"], a_new = self._actor_loss(xo, act)                   # 4. Eq. (10)
+        out["actor"], a_new = self._actor_loss(xo, act, actor_forward)    # 4. Eq. (10)
         self._step("actors", out["actor"])
         return a_new
 
@@ -250,22 +253,32 @@ class MADDPG:
         self.approx.backward(cache, dout.transpose(0, 2, 1), input_grad=False, release=True)
         return float(loss)
 
-    def _critic_target(self, xn: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
-        cfg, A = self.config, self.A
+    def _critic_target(self, xn: np.ndarray, rew: np.ndarray, done: np.ndarray,
+                       a_next: np.ndarray | None = None, m_next: np.ndarray | None = None):
+        """(``a_next``, ``m_next``: the target actors' actions and the target approximators'
+        means, if already computed elsewhere: formation_np.parallel.)"""
         t = self.targets
-        a_next = np.tanh(t["actors"]._forward_ones(xn.transpose(1, 0, 2))[0])    # (N, S, A)
+        a_next = self._target_actions(xn) if a_next is None else a_next          # (N, S, A)
         if not self.joint:
             # independent critics need no other agent's action: a'_i = mu'_i(o'_i) alone
             q2 = t["critics"]._forward_ones(self._critic_input(xn, a_next))[0]
             return self._target_from(q2, rew, done)
-        if cfg.policy_estimation:
-            # tanh of the whole contiguous output, then the mean columns: faster than on the slice
-            x_next = np.take(xn, self.modelled, axis=1).transpose(1, 0, 2)
-            m_next = np.tanh(t["approx"]._forward_ones(x_next)[0])[..., :A]
+        if self.config.policy_estimation:
+            m_next = self._target_means(xn) if m_next is None else m_next
             a_next = np.concatenate([a_next, m_next], 0)                   # (N + N(N-1), S, A)
         a2 = np.take(a_next, self.slot, axis=0).transpose(0, 2, 1, 3)      # (N, S, N, A)
         q2 = t["critics"]._forward_ones(self._critic_input(xn, a2))[0]     # (N, S, 1)
         return self._target_from(q2, rew, done)
+
+    def _target_actions(self, xn: np.ndarray) -> np.ndarray:
+        """The target actors' actions tanh(mu'_i(o'_i)): (N, S, A)."""
+        return np.tanh(self.targets["actors"]._forward_ones(xn.transpose(1, 0, 2))[0])
+
+    def _target_means(self, xn: np.ndarray) -> np.ndarray:
+        """The target approximators' mean actions tanh(m) on o'_j: (N(N-1), S, A)."""
+        x_next = np.take(xn, self.modelled, axis=1).transpose(1, 0, 2)
+        # tanh of the whole contiguous output, then the mean columns: faster than on the slice
+        return np.tanh(self.targets["approx"]._forward_ones(x_next)[0])[..., :self.A]
 
     def _target_from(self, q2: np.ndarray, rew: np.ndarray, done: np.ndarray) -> np.ndarray:
         """y = c r + gamma (1 - d) q2 (+ the absorbing term), (N, S, 1), from Q'_i (N, S, 1)."""
@@ -283,17 +296,27 @@ class MADDPG:
             y += d * (cfg.gamma / (1.0 - cfg.gamma)) * r
         return y
 
-    def _critic_loss(self, xo: np.ndarray, act: np.ndarray, y: np.ndarray):
+    def _critic_forward(self, xo: np.ndarray, act: np.ndarray):
+        """Q_i(s, a) of the replayed actions, (N, S, 1), and the cache for the backward pass."""
         acts = act if self.joint else act.transpose(1, 0, 2)
-        q, cache = self.critics._forward_ones(self._critic_input(xo, acts))
+        return self.critics._forward_ones(self._critic_input(xo, acts))
+
+    def _critic_loss(self, xo: np.ndarray, act: np.ndarray, y: np.ndarray, forward=None):
+        """(``forward``: what :meth:`_critic_forward` returned, if it ran already.)"""
+        q, cache = self._critic_forward(xo, act) if forward is None else forward
         loss, dq = mse(q, y)
         self.critics.backward(cache, dq, input_grad=False, release=True)
         return loss, float(q.sum()) / q.size
 
-    def _actor_loss(self, xo: np.ndarray, act: np.ndarray):
+    def _actor_forward(self, xo: np.ndarray):
+        """The actors' pre-tanh outputs u_i = mu_i(o_i), (N, S, A), and their cache."""
+        return self.actors._forward_ones(xo.transpose(1, 0, 2))
+
+    def _actor_loss(self, xo: np.ndarray, act: np.ndarray, forward=None):
+        """(``forward``: what :meth:`_actor_forward` returned, if it ran already.)"""
         cfg, N, O, A = self.config, self.N, self.O, self.A
         S = xo.shape[0]
-        u, cache_a = self.actors._forward_ones(xo.transpose(1, 0, 2))      # (N, S, A)
+        u, cache_a = self._actor_forward(xo) if forward is None else forward   # (N, S, A)
         a_new = np.tanh(u)
         if self.joint:
             x = self._critic_input(xo, act)

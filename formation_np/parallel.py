@@ -4,25 +4,28 @@ Why it can run beside the rest of an update (:meth:`formation_np.maddpg.MADDPG.u
 
 * step 1, the approximators' fit of Eq. (12) and its Adam step, reads only the replayed
   (o_j, a_j) and writes only the approximators and their Adam moments;
-* steps 2-4 (critic targets (13), critics (11), actors (10)) never read the *live*
-  approximators: the critic targets read the *target* approximators, which change only in step
-  5, the soft updates, at the end of the update.
+* of steps 2-4 (critic targets (13), critics (11), actors (10)) only the critic targets read
+  an approximator, and then a *target* approximator, which changes only in step 5, the soft
+  updates at the end of the update.
 
-So while this process computes the critic targets, the critics and the actors, a second process
-fits the approximators. One update, main process on the left::
+So the worker takes all of the approximators' part, the target approximators' means of
+Eq. (13) included, and this process all the rest. One update, this process on the left::
 
-    write (o, a) into shared memory, "go" ---------->  Eq. (12) forward and backward,
-    critic targets, Eq. (13): read the target          clip, Adam step
-      approximators
-    "targets read" --------------------------------->  soft update of the target approximators
-    critics (11), actors (10), clip, Adam,             (waits for "targets read": it must not
-      soft updates of their targets                     change them while (13) reads them)
-    wait <------------------------------------------  "done": the loss, the approximators'
-                                                        mean actions (for approx_error)
+    write (o, a, o') into shared memory, "go" ------>  the target approximators' means on o'_j
+    the critics' forward pass of Eq. (11)                 (the a'_j of Eq. (13))
+    wait for the means <----------------------------  "means ready"
+    the rest of Eq. (13), the critics' backward        Eq. (12) forward and backward, clip,
+      pass, clip, Adam; the actors, Eq. (10);            Adam step, soft update of the target
+      the soft updates of their targets                  approximators (their only reader,
+    wait <------------------------------------------     (13), has read them)
+                                                       "done": the loss; the approximators'
+                                                         mean actions (for approx_error)
 
-Each side does exactly the arithmetic the one-process update does, on the same arrays, in the
-same order, and the two never write what the other reads in between: the result is bit for bit
-the one-process result, whichever side finishes first (``tests/test_parallel.py``).
+The critics' forward pass moved ahead of the critic targets is the same arithmetic on the same
+(not yet updated) critics: it only fills the time the worker needs for the means. Each side
+does exactly the arithmetic of the one-process update, on the same arrays, and neither writes
+what the other reads in between: the result is bit for bit the one-process result, whichever
+side finishes first (``tests/test_parallel.py``).
 
 The worker is a fresh ``python -m formation_np.parallel`` process (not a fork: safe beside
 threads, in notebooks, on macOS, and in scripts without an ``if __name__ == "__main__"`` guard).
@@ -52,9 +55,10 @@ from formation_np.maddpg import MADDPG, NonFiniteLossError
 from formation_np.nn import MLP
 from formation_np.optim import soft_update
 
-GO, TARGETS_READ, QUIT = 1, 2, 3
+GO, GO_MEANS, QUIT = 1, 2, 3       # commands: the means of Eq. (13) first with GO_MEANS
+DONE, NON_FINITE, MEANS = 0, 1, 2     # replies
 _MSG = struct.Struct("<iiq")            # command, batch size S, Adam's step count before the step
-_REPLY = struct.Struct("<iid")          # status (0 ok, 1 non-finite loss), unused, loss
+_REPLY = struct.Struct("<iid")          # DONE | NON_FINITE | MEANS, unused, loss
 _ALIGN = 64                             # every array starts on its own cache line
 
 
@@ -67,8 +71,8 @@ def layout(n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig) -> di
     K = N * (N - 1)
     P = sum(i * o + o for i, o in zip((O, *config.hidden), (*config.hidden, 2 * A)))
     shapes = {"approx.params": (K, P), "approx.target": (K, P), "approx.M": (K, P),
-              "approx.V": (K, P), "xo": (S * N * (O + 1),), "act": (S * N * A,),
-              "mean": (K * A * S,)}
+              "approx.V": (K, P), "xo": (S * N * (O + 1),), "xn": (S * N * (O + 1),),
+              "act": (S * N * A,), "mean": (K * A * S,), "m_next": (K * S * A,)}
     item = np.dtype(config.dtype).itemsize
     out, off = {}, 0
     for name, shape in shapes.items():
@@ -158,36 +162,46 @@ class ApproxWorker:
             raise RuntimeError("the approximators' worker process did not start "
                                "(its error, if any, is printed above)")
 
-    def go(self, xo: np.ndarray, act: np.ndarray, adam_t: int) -> None:
-        """Start step 1 on (o, a): xo (S, N, O + 1) with its ones column, act (S, N, A)."""
+    def go(self, xo: np.ndarray, xn: np.ndarray, act: np.ndarray, adam_t: int,
+           means: bool) -> None:
+        """Start the approximators' part: xo, xn (S, N, O + 1) with their ones column, act
+        (S, N, A); Adam's step count before the step; ``means``: compute the target
+        approximators' means first (:meth:`means`)."""
         S = xo.shape[0]
-        self.views["xo"][:xo.size] = xo.reshape(-1)
-        self.views["act"][:act.size] = act.reshape(-1)
-        self._send(GO, S, adam_t)
+        for name, x in (("xo", xo), ("xn", xn), ("act", act)):
+            self.views[name][:x.size] = x.reshape(-1)
+        self._send(GO_MEANS if means else GO, S, adam_t)
+        self._pending = 2 if means else 1
 
-    def targets_read(self) -> None:
-        """Tell the worker that the critic targets have read the target approximators."""
-        self._send(TARGETS_READ)
+    def means(self, S: int, K: int, A: int) -> np.ndarray:
+        """Wait for the target approximators' means, (K, S, A) as ``MADDPG._target_means``
+        gives them (a view of the shared block)."""
+        self._reply(MEANS)
+        return self.views["m_next"][:K * S * A].reshape(K, S, A)
 
     def wait(self, S: int, K: int, A: int) -> tuple[float, bool, np.ndarray]:
-        """Wait for the worker's reply: (loss, finite, the approximators' mean actions
+        """Wait for the end of the approximators' part: (loss, finite, their mean actions
         (K, A, S), a view of the shared block)."""
-        data = _read(self._in, _REPLY.size)
-        self._pending = 0
-        if len(data) < _REPLY.size:
-            code = self._proc.poll()
-            raise RuntimeError(f"the approximators' worker process ended (exit code {code}); "
-                               "its error, if any, is printed above")
-        status, _, loss = _REPLY.unpack(data)
-        return loss, status == 0, self.views["mean"][:K * A * S].reshape(K, A, S)
+        status, loss = self._reply(DONE, NON_FINITE)
+        return loss, status == DONE, self.views["mean"][:K * A * S].reshape(K, A, S)
 
     def drain(self) -> None:
-        """After an error between :meth:`go` and :meth:`wait`: finish the handshake so that the
-        worker is ready for the next update."""
-        if self._pending == 1:
-            self.targets_read()
-        if self._pending:
-            self.wait(0, 0, 0)
+        """After an error between :meth:`go` and :meth:`wait`: collect the replies still owed,
+        so that the worker is ready for the next update."""
+        while self._pending:
+            self._reply(DONE, NON_FINITE, MEANS)
+
+    def _reply(self, *expected: int) -> tuple[int, float]:
+        data = _read(self._in, _REPLY.size)
+        if len(data) < _REPLY.size:
+            self._pending = 0
+            raise RuntimeError(f"the approximators' worker process ended (exit code "
+                               f"{self._proc.poll()}); its error, if any, is printed above")
+        status, _, loss = _REPLY.unpack(data)
+        self._pending -= 1
+        if status not in expected:
+            raise RuntimeError(f"the approximators' worker replied {status}, expected {expected}")
+        return status, loss
 
     def _send(self, cmd: int, S: int = 0, t: int = 0) -> None:
         try:
@@ -195,7 +209,6 @@ class ApproxWorker:
         except (BrokenPipeError, OSError):
             raise RuntimeError(f"the approximators' worker process ended (exit code "
                                f"{self._proc.poll()}); its error, if any, is printed above") from None
-        self._pending += cmd in (GO, TARGETS_READ)
 
     def close(self) -> None:
         """Stop the worker (the shared block stays mapped here while the agent uses it)."""
@@ -254,18 +267,24 @@ class ParallelMADDPG(MADDPG):
         if self.worker is None or S > self.worker.max_batch:
             return super().update(batch)     # the same update in this process, on the same arrays
         xo, xn = self._with_ones(obs), self._with_ones(next_obs)
-        opt = self.opts["approx"]
-        self.worker.go(xo, act, opt.t)                                    # 1. Eq. (12), there
+        opt, K = self.opts["approx"], self.approx.K
+        self.worker.go(xo, xn, act, opt.t, means=self.joint)              # 1. there
         try:
-            y = self._critic_target(xn, rew, done)                        # 2. Eq. (13)
-            self.worker.targets_read()
+            # while the worker makes the means: the forward passes that read no step of this
+            # update (the critics' of 3., the target actors' of 2., the actors' of 4.)
+            critic_forward = self._critic_forward(xo, act)
+            a_next = self._target_actions(xn)
+            actor_forward = self._actor_forward(xo)
+            m_next = self.worker.means(S, K, self.A) if self.joint else None
+            y = self._critic_target(xn, rew, done, a_next, m_next)        # 2. Eq. (13)
             rest = {}
-            a_new = self._critics_then_actors(xo, act, y, rest)           # 3., 4.
-        except BaseException:
+            a_new = self._critics_then_actors(xo, act, y, rest, critic_forward,    # 3., 4.
+                                              actor_forward)
+            self._soft_updates(("actors", "critics"))                     # 5. (the worker does
+        except BaseException:                                             #    the approximators')
             self.worker.drain()
             raise
-        self._soft_updates(("actors", "critics"))                         # 5. (the worker does
-        loss, finite, self._approx_mean = self.worker.wait(S, self.approx.K, self.A)  # the rest)
+        loss, finite, self._approx_mean = self.worker.wait(S, K, self.A)
         if not finite:
             self._step("approx", loss)        # raises NonFiniteLossError, as in one process
         opt.t += 1                            # the worker took this step on the shared arrays
@@ -322,25 +341,25 @@ def serve(reply_fd: int) -> int:
         if len(msg) < _MSG.size:
             break
         cmd, S, t = _MSG.unpack(msg)
-        if cmd != GO:
+        if cmd not in (GO, GO_MEANS):
             break
         if delay:
             time.sleep(delay)
-        xo = views["xo"][:S * N * (O + 1)].reshape(S, N, O + 1)
+        shape = (S, N, O + 1)
+        xo, xn = (views[k][:S * N * (O + 1)].reshape(shape) for k in ("xo", "xn"))
         act = views["act"][:S * N * A].reshape(S, N, A)
+        if cmd == GO_MEANS:              # the critic targets wait for these: they come first
+            views["m_next"][:K * S * A] = agent._target_means(xn).reshape(-1)
+            os.write(reply_fd, _REPLY.pack(MEANS, 0, 0.0))
         loss = agent._approx_loss(xo, act)
         finite = math.isfinite(loss)
         if finite:                       # (a non-finite loss takes no step, as in one process)
             opt.t = t
             agent._step("approx", loss)
-        cmd, _, _ = _MSG.unpack(_read(fin, _MSG.size) or _MSG.pack(QUIT, 0, 0))
-        if cmd != TARGETS_READ:
-            break
-        if finite:
             soft_update(agent.targets["approx"].params, agent.approx.params, cfg.tau,
                         buf=agent.approx.grads)
         views["mean"][:K * A * S] = agent._approx_mean.reshape(-1)
-        os.write(reply_fd, _REPLY.pack(0 if finite else 1, 0, loss))
+        os.write(reply_fd, _REPLY.pack(DONE if finite else NON_FINITE, 0, loss))
     return 0
 
 
