@@ -80,18 +80,26 @@ def main(argv=None) -> int:
     print(f"\n{'ms per update':24s} {'median':>8s}   rounds")
     for n, v in ms.items():
         print(f"{n:24s} {med[n]:8.3f}   {min(v):.3f}-{max(v):.3f}")
-    extra = {"update_over_floor": "interleaved with the floor in the bench (ratio)",
+    extra = {"update_ms_median_one_process": "formation_np in one process, ms per update",
+             "update_over_floor": "interleaved with the floor in the bench (ratio)",
+             "update_ms_median_shipped": "shipped size (obs 20, batch 256), ms per update",
+             "update_ms_median_shipped_one_process": "shipped size in one process, ms per update",
              "env_agent_steps_per_s_b256": "environment agent-steps/s, B = 256",
-             "train_env_steps_per_s": "training transitions/s"}
+             "train_env_steps_per_s": "training transitions/s",
+             "train_env_steps_per_s_one_process": "training transitions/s in one process",
+             "train_update_share": "training: share of the loop's time in updates",
+             "train_env_share": "training: share of the loop's time in environment steps"}
     for key, what in extra.items():
-        v = [o[key] for o in ours]
+        v = [o[key] for o in ours if key in o]
+        if not v:
+            continue
         print(f"{what}: median {statistics.median(v):.4g} (rounds {min(v):.4g}-{max(v):.4g})")
     ours_ms = ms["formation_np"]
     print("\nratios of the medians (round by round in brackets):")
     for n in cmds:
         if n == "formation_np":
             continue
-        # plain PyTorch as a speed-up (the target is >= 8x), the rest as formation_np / reference
+        # plain PyTorch as a speed-up (the target is >= 10x), the rest as formation_np / reference
         speedup = n == "torch plain"
         ratio = lambda ref, us: ref / us if speedup else us / ref
         rounds = ", ".join(f"{ratio(ref, us):.2f}" for ref, us in zip(ms[n], ours_ms))

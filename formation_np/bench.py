@@ -36,6 +36,7 @@ from formation_np.config import EnvConfig, preset
 from formation_np.env import FormationEnv
 from formation_np.evaluate import print_report
 from formation_np.maddpg import MADDPG
+from formation_np.parallel import ParallelMADDPG
 from formation_np.replay import ReplayBuffer
 
 REFERENCE = {"obs_dim": 12, "batch": 130, "hidden": (64, 64)}
@@ -47,12 +48,14 @@ def _stats(seconds, scale: float = 1e3) -> dict:
             "p90": float(np.percentile(a, 90))}
 
 
-def _update_setup(obs_dim: int, batch: int, hidden, dtype, seed: int):
-    """A 4-agent learner and a 100,000-transition buffer of random data."""
+def _update_setup(obs_dim: int, batch: int, hidden, dtype, seed: int, processes: int = 1):
+    """A 4-agent learner and a 100,000-transition buffer of random data; with ``processes=2``
+    the learner of training, :class:`~formation_np.parallel.ParallelMADDPG` (close it after)."""
     rng = np.random.default_rng(seed)
-    cfg = preset("unicycle").replace(batch_size=batch, hidden=tuple(hidden), dtype=dtype)
+    cfg = preset("unicycle").replace(batch_size=batch, hidden=tuple(hidden), dtype=dtype,
+                                     processes=processes)
     N, A = 4, 2
-    agent = MADDPG(N, obs_dim, A, cfg, rng)
+    agent = (ParallelMADDPG if processes == 2 else MADDPG)(N, obs_dim, A, cfg, rng)
     buf = ReplayBuffer(100_000, N, obs_dim, A, np.dtype(dtype))
     for _ in range(10):
         buf.add(rng.standard_normal((10_000, N, obs_dim)), rng.uniform(-1, 1, (10_000, N, A)),
@@ -61,18 +64,27 @@ def _update_setup(obs_dim: int, batch: int, hidden, dtype, seed: int):
     return agent, buf, rng
 
 
+def _close(agent) -> None:
+    if isinstance(agent, ParallelMADDPG):
+        agent.close()
+
+
 def time_update(obs_dim: int, batch: int, hidden, steps: int, warmup: int = 100, dtype="float32",
-                seed: int = 0) -> dict:
-    """ms per full update of 4 agents, from a 100,000-transition buffer of random data. The first
+                seed: int = 0, processes: int = 1) -> dict:
+    """ms per full update of 4 agents, from a 100,000-transition buffer of random data, in one
+    process or with the approximators' worker (``processes=2``, as training runs it). The first
     ~100 updates of a process run 5-10 % slower (measured), hence the warm-up."""
-    agent, buf, rng = _update_setup(obs_dim, batch, hidden, dtype, seed)
-    for _ in range(warmup):
-        agent.update(buf.sample(batch, rng))
-    times = []
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        agent.update(buf.sample(batch, rng))
-        times.append(time.perf_counter() - t0)
+    agent, buf, rng = _update_setup(obs_dim, batch, hidden, dtype, seed, processes)
+    try:
+        for _ in range(warmup):
+            agent.update(buf.sample(batch, rng))
+        times = []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            agent.update(buf.sample(batch, rng))
+            times.append(time.perf_counter() - t0)
+    finally:
+        _close(agent)
     return _stats(times)
 
 
@@ -177,23 +189,26 @@ def floor_plan(dtype="float32", seed: int = 0, n_agents: int = 4, obs: int = 12,
     return ops, flops[0]
 
 
-def time_vs_floor(steps: int, block: int = 10, seed: int = 0) -> dict:
+def time_vs_floor(steps: int, block: int = 10, seed: int = 0, processes: int = 1) -> dict:
     """Our update at the reference size and the GEMM floor, timed in alternating blocks of
     ``block`` repetitions in one process, so that the machine's drift hits both alike.
     Returns both medians (ms) and their ratio."""
     agent, buf, rng = _update_setup(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"],
-                                    "float32", seed)
+                                    "float32", seed, processes)
     ops, _ = floor_plan()
     run_floor = lambda: [a @ b for a, b, _ in ops]                     # plain a @ b, as the script
     run_update = lambda: agent.update(buf.sample(REFERENCE["batch"], rng))
     times = {"update": [], "floor": []}
-    for k in range(2 * (steps // block) + 2):
-        name, fn = ("update", run_update) if k % 2 == 0 else ("floor", run_floor)
-        for _ in range(block):
-            t0 = time.perf_counter()
-            fn()
-            if k >= 2:                                                     # one block each to warm up
-                times[name].append(time.perf_counter() - t0)
+    try:
+        for k in range(2 * (steps // block) + 2):
+            name, fn = ("update", run_update) if k % 2 == 0 else ("floor", run_floor)
+            for _ in range(block):
+                t0 = time.perf_counter()
+                fn()
+                if k >= 2:                                                 # one block each to warm up
+                    times[name].append(time.perf_counter() - t0)
+    finally:
+        _close(agent)
     u, f = (float(np.median(times[n])) * 1e3 for n in ("update", "floor"))
     return {"update_ms": u, "floor_ms": f, "ratio": u / f}
 
@@ -217,19 +232,49 @@ def time_env(B: int, steps: int, seed: int = 0) -> dict:
     return _stats(times, 1e6)
 
 
-def train_throughput(transitions: int, seed: int = 0) -> float:
-    """Environment transitions per second of the training loop, updates included (no evaluation)."""
+def train_throughput(transitions: int, seed: int = 0, processes: int | None = None) -> dict:
+    """The training loop of the unicycle preset (no evaluation), ``processes`` as given or the
+    preset's: environment transitions per second, updates included ("per_s"), and the shares of
+    the loop's time spent in the updates ("update_share") and in environment steps and resets
+    ("env_share"), measured by timers put around those methods for the run."""
     from formation_np.train import train
     cfg = preset("unicycle")
-    cfg = cfg.replace(total_transitions=cfg.warmup + transitions, eval_every=10**9)
-    t0 = time.perf_counter()
-    train(cfg.replace(total_transitions=cfg.warmup), seed=seed, progress=lambda s: None)
-    warm = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    train(cfg, seed=seed, progress=lambda s: None)
-    total = time.perf_counter() - t0
+    cfg = cfg.replace(total_transitions=cfg.warmup + transitions, eval_every=10**9,
+                      processes=cfg.processes if processes is None else processes)
+    spent = {"update": 0.0, "env": 0.0}
+    timed = [(MADDPG, "update", "update"), (ParallelMADDPG, "update", "update"),
+             (FormationEnv, "step", "env"), (FormationEnv, "reset", "env")]
+    saved = [(cls, name, cls.__dict__[name]) for cls, name, _ in timed]
+    for cls, name, kind in timed:
+        setattr(cls, name, _timer(cls.__dict__[name], spent, kind))
+    try:
+        t0 = time.perf_counter()
+        train(cfg.replace(total_transitions=cfg.warmup), seed=seed, progress=lambda s: None)
+        warm, warm_env = time.perf_counter() - t0, spent["env"]
+        t0 = time.perf_counter()
+        train(cfg, seed=seed, progress=lambda s: None)
+        total = time.perf_counter() - t0
+    finally:
+        for cls, name, fn in saved:
+            setattr(cls, name, fn)
     # subtract the warm-up phase (random actions, no updates), timed separately
-    return transitions / max(total - warm, 1e-9)
+    loop = max(total - warm, 1e-9)
+    return {"per_s": transitions / loop, "update_share": spent["update"] / loop,
+            "env_share": (spent["env"] - 2 * warm_env) / loop}
+
+
+def _timer(fn, spent: dict, kind: str):
+    def timed(*args, **kwargs):
+        if spent.get("busy"):                 # ParallelMADDPG.update calling MADDPG.update
+            return fn(*args, **kwargs)
+        spent["busy"] = True
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent[kind] += time.perf_counter() - t0
+            spent["busy"] = False
+    return timed
 
 
 @cli.one_line_errors("python -m formation_np.bench")
@@ -260,32 +305,43 @@ def main(argv=None) -> int:
     shipped = preset("unicycle")
     ship_obs = FormationEnv(config=shipped.env).obs_dim
     say = (lambda *a: None) if args.json else print
-    say("timing the update step at the reference size ...")
-    ref = time_update(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"], n_up)
+    procs = shipped.processes
+    say(f"timing the update step at the reference size ({procs} processes, as training runs it) ...")
+    ref = time_update(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"], n_up, processes=procs)
     say(f"  {ref['median']:.2f} ms (p10 {ref['p10']:.2f}, p90 {ref['p90']:.2f})")
+    say("... and in one process ...")
+    ref1 = time_update(REFERENCE["obs_dim"], REFERENCE["batch"], REFERENCE["hidden"], n_up)
+    say(f"  {ref1['median']:.2f} ms")
     say("timing the update against the GEMM floor, interleaved ...")
-    vs = time_vs_floor(n_up)
+    vs = time_vs_floor(n_up, processes=procs)
     say(f"  update {vs['update_ms']:.2f} ms, floor {vs['floor_ms']:.2f} ms: {vs['ratio']:.2f}x the floor")
-    say("timing the update step at the shipped size ...")
-    ship = time_update(ship_obs, shipped.batch_size, shipped.hidden, n_up, dtype=shipped.dtype)
-    say(f"  {ship['median']:.2f} ms")
+    say("timing the update step at the shipped size (both ways) ...")
+    ship = time_update(ship_obs, shipped.batch_size, shipped.hidden, n_up, dtype=shipped.dtype,
+                       processes=procs)
+    ship1 = time_update(ship_obs, shipped.batch_size, shipped.hidden, n_up, dtype=shipped.dtype)
+    say(f"  {ship['median']:.2f} ms; one process {ship1['median']:.2f} ms")
     say("timing environment steps ...")
     e1, e256 = time_env(1, n_env), time_env(256, max(n_env // 4, 50))
     say(f"  B=1: {e1['median']:.1f} us; B=256: {e256['median']:.0f} us a step")
-    say("timing end-to-end training ...")
-    thr = train_throughput(4_000 if args.quick else 20_000)
-    say(f"  {thr:.0f} transitions/s")
+    say("timing end-to-end training (both ways) ...")
+    n_train = 4_000 if args.quick else 20_000
+    thr, thr1 = train_throughput(n_train), train_throughput(n_train, processes=1)
+    say(f"  {thr['per_s']:.0f} transitions/s ({100 * thr['update_share']:.0f} % in updates, "
+        f"{100 * thr['env_share']:.0f} % in environment steps); one process {thr1['per_s']:.0f}")
     out = {
         "update_ms_median": ref["median"], "update_ms_p10": ref["p10"], "update_ms_p90": ref["p90"],
+        "update_ms_median_one_process": ref1["median"],
         "update_reference": {**REFERENCE, "hidden": list(REFERENCE["hidden"]), "dtype": "float32", "n_agents": 4},
         "floor_ms_median": vs["floor_ms"], "update_ms_median_vs_floor": vs["update_ms"],
         "update_over_floor": vs["ratio"],
         "update_ms_median_shipped": ship["median"], "update_ms_p10_shipped": ship["p10"],
-        "update_ms_p90_shipped": ship["p90"],
+        "update_ms_p90_shipped": ship["p90"], "update_ms_median_shipped_one_process": ship1["median"],
         "obs_dim": ship_obs, "hidden": list(shipped.hidden), "batch": shipped.batch_size, "dtype": shipped.dtype,
         "env_step_us_b1": e1["median"], "env_step_us_b256": e256["median"],
         "env_agent_steps_per_s_b256": 256 * 4 / (e256["median"] * 1e-6),
-        "train_env_steps_per_s": thr,
+        "train_env_steps_per_s": thr["per_s"], "train_env_steps_per_s_one_process": thr1["per_s"],
+        "train_update_share": thr["update_share"], "train_env_share": thr["env_share"],
+        "processes": procs,
         "updates_per_vector_step": shipped.updates_per_step, "n_envs": shipped.n_envs,
         "repetitions": {"update": n_up, "env_b1": n_env},
         "blas_threads": get_threads(), "numpy": np.__version__, "python": platform.python_version(),
