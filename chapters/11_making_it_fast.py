@@ -157,6 +157,62 @@ else:
     print("this numpy's BLAS is not OpenBLAS; the thread count is left alone")
 
 # %% [markdown]
+# ## 6. One optimiser pass? Measured, and not kept
+# Adam and the soft updates run once per *bank* (actors, critics, approximators). Putting all
+# three banks in one flat block makes each of them one pass instead of three. In isolation that
+# saves the call overhead of two passes:
+
+# %%
+from formation_np.optim import Adam
+
+banks = [np.zeros((n, 5_000), np.float32) for n in (4, 4, 12)]
+grads = [rng.standard_normal(b.shape).astype(np.float32) for b in banks]
+opts = [Adam(b, 1e-3) for b in banks]
+one_block = np.zeros((20, 5_000), np.float32)
+one_grad = np.concatenate(grads)
+one_opt = Adam(one_block, 1e-3)
+ab("Adam: three banks -> one flat block", lambda: [o.step(g) for o, g in zip(opts, grads)],
+   lambda: one_opt.step(one_grad))
+
+# %% [markdown]
+# Inside a real update the same change measured **1.006** (new/old, 1,600 interleaved
+# updates: no faster; `benchmarks/README.md`, "Tried and reverted"): the optimiser's time is
+# its elementwise arithmetic over 115k numbers, not its three calls, and a merged step has to
+# wait for the last bank's gradients, which by then have left the cache. The actors' step
+# cannot join anyway: their loss reads the critics *after* the critics' step.
+#
+# ## 7. Both cores: the approximators in a worker process
+# One update runs on one core; the machine has two. The approximators' fit, Eq. (12), reads
+# only replayed $(o_j, a_j)$ and writes only the approximators, and the rest of the update reads
+# only the *target* approximators (in Eq. (13)), which change in the soft update at the very
+# end. So `formation_np.parallel.ParallelMADDPG` hands the approximators' whole part to a
+# second process that shares their arrays (a memory-mapped block), and meanwhile runs the
+# critics and actors here. Messages of 16 bytes say "go", "the target means are ready" and
+# "done". Each side does exactly the one-process arithmetic on the same arrays, so the numbers
+# agree to the last bit, whichever side finishes first:
+
+# %%
+from formation_np.parallel import ParallelMADDPG
+
+cfg32 = cfg.replace(dtype="float32")
+one = MADDPG(N, O, A, cfg32, np.random.default_rng(1))
+two = ParallelMADDPG(N, O, A, cfg32, np.random.default_rng(1))
+for _ in range(5):
+    assert one.update(batch) == two.update(batch)               # every loss, bit for bit
+assert all(np.array_equal(a, b) for a, b in zip(one.arrays().values(), two.arrays().values()))
+ab("update: one process -> two processes", lambda: one.update(batch), lambda: two.update(batch))
+two.close()
+
+# %% [markdown]
+# Two details made the difference (`benchmarks/README.md` has the A/Bs). The worker also
+# makes the target approximators' means that Eq. (13) needs; while it does, this process runs
+# the forward passes that read no step of this update (the critics' of Eq. (11), the target
+# actors', the actors' of Eq. (10)), so neither side waits for the other. And the worker keeps
+# freed memory as the CLIs do (`runtime.keep_freed_memory`): without that, at batch 256 it
+# re-faulted its activations' pages every update and the main process waited 0.5 ms for it.
+# Training uses two processes by default (`TrainConfig.processes`); `processes=1` gives the
+# same numbers in one.
+#
 # ## The measured steps, in one picture
 
 # %%
@@ -180,11 +236,19 @@ print(book.save(fig, "11_speedups.png"))
 # pass so their memory is reused while still in the cache.
 #
 # > **What the paper does not say.** Nothing about speed: the paper trains with a deep-learning
-# > framework. Here NumPy alone reaches about 1.3x the time of its bare matrix products
-# > (`python -m formation_np.bench`, "update_over_floor").
+# > framework. Here NumPy alone, on two cores, runs an update in less time than its bare matrix
+# > products take on one (`python -m formation_np.bench`, "update_over_floor"), and faster
+# > than a tuned PyTorch version of it (`benchmarks/README.md`).
 #
 # ## Exercises
 # 1. Time `plain.update` and `MADDPG.update` at batch 32 and at batch 1024. Where does the
 #    fast update's advantage shrink, and why? *Hint:* per-call overhead against arithmetic.
 # 2. Stack the plain reference's four critics by hand (`np.stack` of their weights) and check
-#    one batched forward against the four plain ones.
+#    one batched forward against the four plain ones. *Hint:* `plain.Agents.from_fast(fast)`
+#    gives them; the stacked bias is (4, 1, out) so that it broadcasts over the batch.
+# 3. In `ParallelMADDPG.update`, move `self.worker.means(...)` to just after `go(...)`, ahead
+#    of the three forward passes. Do the numbers still agree? Is it slower, and by about how
+#    much? *Hint:* `python -m formation_np.bench --quick` before and after; the worker needs the
+#    time of one target forward pass of 12 networks to make the means.
+#
+# Solutions: `chapters/solutions/11_making_it_fast.py`.

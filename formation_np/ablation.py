@@ -85,6 +85,10 @@ def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants
                 continue
             cmd = [sys.executable, "-m", "formation_np.train", "--preset", preset, "--seed", str(seed),
                    "--out", str(d), "--transitions", str(transitions), *flags]
+            if jobs > 1:
+                # trainings side by side share the cores: one process each (the same numbers;
+                # measured 2 x 2,440 transitions/s against 2 x 2,250 with two processes each)
+                cmd += ["--set", "processes=1"]
             if (d / "resume.npz").exists():           # an interrupted run continues where it stopped
                 cmd.append("--resume")
             todo.append((d, cmd))

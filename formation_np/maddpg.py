@@ -120,6 +120,8 @@ class MADDPG:
         The networks' ``grads`` arrays serve as scratch once their step is taken: after an
         update they hold no gradient. ``formation_np.plain.update`` is the same update written
         plainly, one agent at a time; ``tests/test_plain.py`` checks that both agree.
+        ``formation_np.parallel.ParallelMADDPG`` runs it on two cores (what training uses), bit
+        for bit the same.
         """
         obs, act, rew, next_obs, done = self._as_batch(batch)
         # every network that reads an observation wants it with a ones column (the bias trick of

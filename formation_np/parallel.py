@@ -54,6 +54,7 @@ from formation_np.config import TrainConfig
 from formation_np.maddpg import MADDPG, NonFiniteLossError
 from formation_np.nn import MLP
 from formation_np.optim import soft_update
+from formation_np.runtime import get_threads
 
 GO, GO_MEANS, QUIT = 1, 2, 3       # commands: the means of Eq. (13) first with GO_MEANS
 DONE, NON_FINITE, MEANS = 0, 1, 2     # replies
@@ -247,12 +248,22 @@ class ParallelMADDPG(MADDPG):
     it is plain :class:`MADDPG` too. An update that raises (a non-finite loss) stops part-way,
     as in one process, except that the approximators have taken all of their step, soft update
     included.
+
+    Give this process one BLAS thread (the CLIs and ``formation_np.book`` do:
+    ``runtime.set_threads(1)``), or its products take the worker's core: measured at the
+    reference size, 1.8-2.2 ms an update with one thread, 3.7-4.1 ms with two. A RuntimeWarning
+    says so when it finds more.
     """
 
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig,
                  rng: np.random.Generator):
         super().__init__(n_agents, obs_dim, act_dim, config, rng)
         self.worker = None
+        threads = get_threads()
+        if config.policy_estimation and threads is not None and threads > 1:
+            warnings.warn(f"this process runs {threads} BLAS threads beside the approximators' "
+                          "worker process: call formation_np.runtime.set_threads(1) first for "
+                          "the full speed (the numbers are the same)", RuntimeWarning, stacklevel=2)
         if config.policy_estimation:
             try:
                 self.worker = ApproxWorker(self)
@@ -280,11 +291,13 @@ class ParallelMADDPG(MADDPG):
             rest = {}
             a_new = self._critics_then_actors(xo, act, y, rest, critic_forward,    # 3., 4.
                                               actor_forward)
-            self._soft_updates(("actors", "critics"))                     # 5. (the worker does
-        except BaseException:                                             #    the approximators')
+            self._soft_updates(("actors", "critics"))      # 5. (the worker does the approximators')
+            loss, finite, self._approx_mean = self.worker.wait(S, K, self.A)
+        except BaseException:
+            # an error here, or a Ctrl-C while waiting: collect the replies still owed, so that
+            # the next update does not read this one's
             self.worker.drain()
             raise
-        loss, finite, self._approx_mean = self.worker.wait(S, K, self.A)
         if not finite:
             self._step("approx", loss)        # raises NonFiniteLossError, as in one process
         opt.t += 1                            # the worker took this step on the shared arrays

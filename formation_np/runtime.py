@@ -9,7 +9,9 @@ Allocator. glibc hands every freed block above its threshold (128 KB at first) b
 kernel, so the next array of that size arrives as fresh pages that fault in one by one; a
 (256, 4, 20) observation is 160 KB. :func:`keep_freed_memory` raises the thresholds so that such
 temporaries are reused (measured: an environment step at B = 256 from 0.80 to 0.64-0.67 ms,
-p10). Nothing else about the numbers changes. Library code never calls either function.
+p10). Nothing else about the numbers changes. Library code never calls either function (the
+approximators' worker process of :mod:`formation_np.parallel` is not library code in this
+sense: it is a process of our own, and keeps freed memory as the CLIs do).
 """
 from __future__ import annotations
 

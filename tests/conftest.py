@@ -29,6 +29,12 @@ from hypothesis import HealthCheck, Phase, settings
 
 matplotlib.use("Agg")
 
+# one BLAS thread, as the CLIs and the chapters run: training's second process (the
+# approximators' worker) has the other core, and warns otherwise
+from formation_np import runtime  # noqa: E402
+
+runtime.set_threads(1)
+
 _SLOW_OK = [HealthCheck.too_slow]
 settings.register_profile("ci", max_examples=25, deadline=None, suppress_health_check=_SLOW_OK)
 settings.register_profile("fixed", max_examples=25, deadline=None, derandomize=True,

@@ -24,7 +24,7 @@ def solution(chapter: str):
 def test_every_chapter_with_exercises_has_a_solution_file():
     chapters = sorted(p.name for p in (SOLUTIONS.parent).glob("[0-9][0-9]_*.py"))
     solved = {p.name[:2] for p in SOLUTIONS.glob("[0-9][0-9]_*.py")}
-    ours = {"00", "01", "04", "06", "07", "08", "09", "10"}
+    ours = {"00", "01", "04", "06", "07", "08", "09", "10", "11"}
     assert ours <= solved, f"missing solutions for {sorted(ours - solved)} of {chapters}"
 
 
@@ -115,3 +115,10 @@ def test_10_selfish_robot_and_actuation_noise(sols):
     for name, (clean, noisy) in noise.items():
         assert clean == coop[name]                           # sigma = 0 is the plain controller
         assert noisy <= clean + 1e-9
+
+
+def test_chapter_11_stacked_critics_and_the_early_wait():
+    s = solution("11")
+    assert s.exercise_2() < 1e-12
+    same, ratio = s.exercise_3(updates=5)
+    assert same and ratio > 0

@@ -115,20 +115,35 @@ def test_a_non_finite_approximator_loss_stops_with_the_same_error():
             _run(two, 1)
 
 
-def test_an_error_in_this_process_leaves_the_worker_ready():
-    """A critic loss gone NaN stops the update in this process; the worker finishes its part
-    (its step and the approximators' soft update), and the next updates run as usual, the
-    same on every run."""
-    cfg = _cfg()
+def _nan_critics(agent):
+    saved = agent.critics.params.copy()
+    agent.critics.params[:] = np.nan
+    with pytest.raises(NonFiniteLossError, match="critics loss"):
+        _run(agent, 1)
+    agent.critics.params[:] = saved              # the critics repaired, training goes on
+
+
+def _interrupt_while_waiting(agent):
+    wait = agent.worker.wait
+
+    def interrupted(*args):
+        agent.worker.wait = wait
+        raise KeyboardInterrupt                  # a Ctrl-C before the reply is read
+    agent.worker.wait = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        _run(agent, 1)
+
+
+@pytest.mark.parametrize("fault", [_nan_critics, _interrupt_while_waiting])
+def test_an_error_in_this_process_leaves_the_worker_ready(fault):
+    """An update stopped part-way in this process (a critic loss gone NaN, a Ctrl-C): the
+    worker's replies still owed are collected, and the next updates run as usual, the same on
+    every run."""
     runs = []
     for _ in range(2):
-        with ParallelMADDPG(N, O, A, cfg, np.random.default_rng(0)) as two:
-            saved = two.critics.params.copy()
-            two.critics.params[:] = np.nan
-            with pytest.raises(NonFiniteLossError, match="critics loss"):
-                _run(two, 1)
+        with ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0)) as two:
+            fault(two)
             assert two.worker._pending == 0
-            two.critics.params[:] = saved          # the critics repaired, training goes on
             out = _run(two, 4)
             assert all(np.isfinite(list(o.values())).all() for o in out)
             runs.append((out, {k: v.tobytes() for k, v in two.arrays().items()}))
@@ -177,3 +192,15 @@ def _running(pid):
 def test_processes_must_be_one_or_two():
     with pytest.raises(ValueError, match="processes must be 1 or 2"):
         preset("smoke").replace(processes=3)
+
+
+def test_more_than_one_blas_thread_is_warned_about():
+    from formation_np import runtime
+    if runtime.get_threads() is None:
+        pytest.skip("this numpy's BLAS is not OpenBLAS")
+    runtime.set_threads(2)
+    try:
+        with pytest.warns(RuntimeWarning, match="2 BLAS threads"):
+            ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0)).close()
+    finally:
+        runtime.set_threads(1)

@@ -1,0 +1,107 @@
+"""Solutions of chapter 11's exercises (run: python chapters/solutions/11_making_it_fast.py)."""
+import time
+
+import numpy as np
+
+from formation_np import plain
+from formation_np.config import preset
+from formation_np.maddpg import MADDPG
+from formation_np.parallel import ParallelMADDPG
+from formation_np.replay import Batch
+
+N, O, A = 4, 12, 2
+
+
+def _setup(S, dtype="float64", cls=MADDPG, seed=0):
+    cfg = preset("unicycle").replace(batch_size=S, dtype=dtype)
+    rng = np.random.default_rng(seed)
+    agent = cls(N, O, A, cfg, rng)
+    batch = Batch(rng.standard_normal((S, N, O)), rng.uniform(-1, 1, (S, N, A)), -rng.random((S, N)),
+                  rng.standard_normal((S, N, O)), (rng.random((S, N)) < 0.02).astype(float))
+    return agent, batch
+
+
+def _median_s(fn, reps):
+    fn()
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def exercise_1(batches=(32, 1024), reps=20):
+    """plain.update / MADDPG.update at two batch sizes. The fast update saves NumPy calls (one
+    per stack instead of one per network); their cost is fixed, the arithmetic grows with the
+    batch, so the advantage shrinks as the batch grows (at 1024 most of the time is the same
+    matrix products in both)."""
+    out = {}
+    for S in batches:
+        fast, batch = _setup(S)
+        ref = plain.Agents.from_fast(fast)
+        out[S] = _median_s(lambda: plain.update(ref, *batch), reps) / _median_s(lambda: fast.update(batch), reps)
+    return out
+
+
+def exercise_2(S=16):
+    """The four plain critics stacked by hand: W_l (4, in, out), b_l (4, 1, out); one batched
+    forward against the four plain ones. Returns the largest difference (float64: ~1e-15)."""
+    fast, batch = _setup(S)
+    ref = plain.Agents.from_fast(fast)
+    D = N * (O + A)
+    x = np.random.default_rng(1).standard_normal((N, S, D))
+    W = [np.stack([c.W[l] for c in ref.critic]) for l in range(len(ref.critic[0].W))]
+    b = [np.stack([c.b[l] for c in ref.critic])[:, None, :] for l in range(len(W))]
+    h = x
+    for l in range(len(W)):
+        z = h @ W[l] + b[l]
+        h = z if l == len(W) - 1 else np.maximum(z, 0.0)
+    one_by_one = np.stack([plain.forward(c, x[i])[0] for i, c in enumerate(ref.critic)])
+    return float(np.abs(h - one_by_one).max())
+
+
+def wait_early(agent: ParallelMADDPG) -> None:
+    """Make ``agent`` wait for the target means right after "go", before its forward passes."""
+    w = agent.worker
+    go, wait_means, got = w.go, w.means, {}
+
+    def go_then_wait(xo, xn, act, adam_t, means):
+        go(xo, xn, act, adam_t, means)
+        if means:
+            got["m"] = wait_means(xo.shape[0], agent.approx.K, agent.A)
+    w.go = go_then_wait
+    w.means = lambda S, K, A: got.pop("m")     # the means, already waited for
+
+
+def exercise_3(updates=300, S=130):
+    """The numbers agree (the order of reads that touch no written array does not matter), and
+    the update is slower by about the time the worker needs for the means (~0.2 ms here, the
+    target forward pass of 12 networks), during which this process now waits instead of
+    running the three forward passes. Returns (identical, early / as shipped)."""
+    normal, batch = _setup(S, "float32", ParallelMADDPG, seed=1)
+    early, _ = _setup(S, "float32", ParallelMADDPG, seed=1)
+    wait_early(early)
+    try:
+        same = all(normal.update(batch) == early.update(batch) for _ in range(5))
+        same &= all(np.array_equal(a, b) for a, b in zip(normal.arrays().values(), early.arrays().values()))
+        t_normal = _median_s(lambda: normal.update(batch), updates)
+        t_early = _median_s(lambda: early.update(batch), updates)
+    finally:
+        normal.close()
+        early.close()
+    return same, t_early / t_normal
+
+
+if __name__ == "__main__":
+    # one BLAS thread, as the CLIs and the chapters use: with two, this process's products
+    # would take the worker's core
+    from formation_np import runtime
+    runtime.set_threads(1)
+    print("11.1 plain / fast by batch size:", {k: round(v, 2) for k, v in exercise_1().items()})
+    err = exercise_2()
+    print(f"11.2 stacked critics vs the plain ones: largest difference {err:.1e}")
+    assert err < 1e-12
+    same, ratio = exercise_3()
+    print(f"11.3 waiting early: numbers identical {same}, time early / as shipped {ratio:.2f}")
+    assert same
