@@ -5,12 +5,13 @@ Measures, as median / p10 / p90 over many repetitions after a warm-up:
 (a) one full update step of all agents (approximators, critic targets, critics, actors, soft
     updates, minibatch sampling included) at the reference size (N = 4, observation
     12, batch 130, 2 x 64 hidden, float32: the size the PyTorch reference scripts of
-    benchmarks/README.md time) and at the
-    shipped configuration's size;
+    benchmarks/README.md time) and at the shipped configuration's size, each as training runs
+    it (two processes: :mod:`formation_np.parallel`) and in one process (``..._one_process``);
 (b) one environment step for B = 1 and B = 256 environments (unicycle, 4 substeps, resets of
     the ended environments included);
 (c) end-to-end training throughput: environment transitions per second of the training loop,
-    updates included, at the shipped configuration.
+    updates included, at the shipped configuration, both ways, and the shares of the loop's
+    time in the updates and in the environment.
 
 (d) the update against the GEMM floor (:func:`floor_plan`, the 244 matrix products an update
     needs and nothing else), in alternating blocks in one process: ``update_over_floor``
@@ -285,7 +286,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a rough number in seconds)")
     ap.add_argument("--blas-threads", type=cli.positive_int, default=None, help="BLAS threads (default as in training: 1)")
     ap.add_argument("--phases", action="store_true",
-                    help="only the update at the reference size, stage by stage (us, medians)")
+                    help="only the update at the reference size, stage by stage (us, medians; in one process)")
     args = ap.parse_args(argv)
     from formation_np.runtime import cli_default, get_threads
     cli_default(args.blas_threads)

@@ -187,3 +187,19 @@ def test_floor_plan_counts_the_reference_gemms():
     assert small == reference_update_flops(N=3, O=5, A=2, H=8, S=7)
     r = time_vs_floor(4, block=2)
     assert r["update_ms"] > 0 and r["floor_ms"] > 0 and r["ratio"] == r["update_ms"] / r["floor_ms"]
+
+
+def test_train_throughput_splits_the_loop_and_puts_the_methods_back():
+    """bench.train_throughput: the updates' and the environment's shares of the loop's time are
+    fractions that leave room for the rest (acting, storing), and the timers it puts around
+    MADDPG.update, ParallelMADDPG.update and FormationEnv.step/reset are gone afterwards."""
+    from formation_np.bench import train_throughput
+    from formation_np.env import FormationEnv
+    from formation_np.maddpg import MADDPG
+    from formation_np.parallel import ParallelMADDPG
+    before = [MADDPG.update, ParallelMADDPG.update, FormationEnv.step, FormationEnv.reset]
+    r = train_throughput(64, processes=2)
+    assert r["per_s"] > 0
+    assert 0 < r["update_share"] < 1 and 0 < r["env_share"] < 1
+    assert r["update_share"] + r["env_share"] < 1
+    assert [MADDPG.update, ParallelMADDPG.update, FormationEnv.step, FormationEnv.reset] == before
