@@ -12,9 +12,11 @@
 #
 # Chapters 02-05 read the plain reference `formation_np.plain`: one network at a time, a Python
 # loop over agents. It is correct, and slow. `formation_np.maddpg.MADDPG` computes the *same
-# numbers* (`tests/test_plain.py`: 20 updates, float64, agreement to $10^{-10}$) several times
-# faster. This chapter takes the steps between them one at a time, each with an A/B measured
-# here, in this kernel (small sizes, medians of repeated runs; in smoke mode tiny and noisy).
+# numbers* (`tests/test_plain.py`: 20 updates, float64, agreement to $10^{-10}$) faster: about
+# 2x in float64 (step 0 below), ~3.5x in float32 as training runs it, and ~6.5x on two cores
+# (step 7). This chapter takes the steps between them one at a time, each with an A/B measured
+# here, in this kernel (medians of repeated runs, the two versions alternating so that a busy
+# machine slows both alike; in smoke mode 5 repetitions, so noisy).
 # `benchmarks/README.md` holds the project's careful measurements of each step.
 #
 # The rule of every step: measure, keep it only if it pays, and check the numbers still agree.
@@ -32,22 +34,24 @@ from formation_np.replay import Batch
 REPS = book.budget(200, 5)
 
 
-def median_us(fn, reps=REPS):
-    """Median wall time of fn() in microseconds, after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e6 * float(np.median(times))
+def median_us(*fns, reps=REPS):
+    """Median wall time of each fn() in microseconds, the fns called in turn (after one warm-up
+    call each), so that the machine's drift hits all of them alike."""
+    times = [[] for _ in fns]
+    for k in range(reps + 1):
+        for fn, t in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            if k:
+                t.append(time.perf_counter() - t0)
+    return [1e6 * float(np.median(t)) for t in times]
 
 
 results = {}
 
 
 def ab(name, slow, fast):
-    a, b = median_us(slow), median_us(fast)
+    a, b = median_us(slow, fast)
     results[name] = a / b
     print(f"{name:40s} {a:9.1f} us -> {b:8.1f} us   {a / b:5.2f}x")
 
@@ -72,7 +76,10 @@ ab("one update: plain.update -> MADDPG.update", lambda: plain.update(ref, *batch
 # Four actors of one shape become one array of weights $(K, \text{in}, \text{out})$, and one
 # batched `matmul` evaluates all of them: one NumPy call instead of $K$, and one Adam step, one
 # clipping and one soft update over a single flat `(K, P)` block instead of $K \cdot 2L$
-# small arrays. With 20 networks of 64 units the per-call overhead (~1-5 us) is a large share.
+# small arrays ($L$ layers, each a weight matrix and a bias). The products themselves barely
+# gain at batch 130 (NumPy's stacked `matmul` still calls BLAS once per matrix, ~30 us of
+# arithmetic against ~1 us of call); stacking pays in the many small elementwise passes (the
+# second line) and at small batches.
 
 # %%
 K, B, H = 12, 130, 64
@@ -82,7 +89,7 @@ hs = rng.standard_normal((K, B, H))
 ab("12 matmuls -> one batched matmul", lambda: [hs[k] @ Ws[k] for k in range(K)], lambda: hs @ W)
 params = [rng.standard_normal((H, H)) for _ in range(4 * K)]
 flat = np.concatenate([p.ravel() for p in params])
-ab("soft update: 48 arrays -> one flat block",
+ab("scale 48 arrays -> one flat block",
    lambda: [p.__imul__(0.99) for p in params], lambda: flat.__imul__(0.99))
 
 # %% [markdown]
@@ -120,7 +127,9 @@ ab("obs[:, idx] -> np.take(obs, idx, axis=1)", lambda: obs[:, modelled],
 # Each NumPy expression makes a temporary, and each temporary is a pass over memory. Writing
 # into a preallocated array (`out=`) and reusing spent arrays (the gradients, once Adam has
 # taken its step, serve as the soft update's scratch) saves allocations and passes. Also: keep
-# scalars in the arrays' dtype; a float64 scalar pushes a float32 array through a slower loop.
+# scalars in the arrays' dtype. A plain Python float is harmless, but a NumPy float64 scalar
+# (`np.float64`, what a NumPy reduction returns) turns a float32 operation into a float64 one:
+# a slower loop with `out=`, and a float64 result without it.
 
 # %%
 src, tgt, buf = (rng.standard_normal((K, 10_000)).astype(np.float32) for _ in range(3))
@@ -143,92 +152,139 @@ ab("soft update: temporaries -> scratch buffer", soft_new, soft_buf)
 # OpenBLAS splits each product over all cores. For these small matrices the threads' start-up
 # and synchronisation cost more than they save, and on a busy machine a thread that waits for a
 # core stalls the whole product. `formation_np.book` (and every CLI) asks for one thread. Here
-# the same update with two threads and with one:
+# the float32 update, as training runs it, with two threads and with one, alternating update
+# by update (on a quiet 2-core machine one thread is ~15-20 % faster; on a busy one two threads
+# can be several times slower):
 
 # %%
+learner32 = MADDPG(N, O, A, cfg.replace(dtype="float32"), np.random.default_rng(2))
+
+
+def with_threads(n):
+    runtime.set_threads(n)
+    learner32.update(batch)
+
+
 if runtime.get_threads() is not None:
-    runtime.set_threads(2)
-    two = median_us(lambda: fast.update(batch))
-    runtime.set_threads(1)
-    one = median_us(lambda: fast.update(batch))
-    results["BLAS 2 threads -> 1"] = two / one
-    print(f"{'update, BLAS 2 threads -> 1 thread':40s} {two:9.1f} us -> {one:8.1f} us   {two / one:5.2f}x")
+    try:
+        ab("update, BLAS 2 threads -> 1 thread", lambda: with_threads(2), lambda: with_threads(1))
+    finally:
+        runtime.set_threads(1)                  # what the rest of the chapter needs
 else:
     print("this numpy's BLAS is not OpenBLAS; the thread count is left alone")
 
 # %% [markdown]
 # ## 6. One optimiser pass? Measured, and not kept
-# Adam and the soft updates run once per *bank* (actors, critics, approximators). Putting all
-# three banks in one flat block makes each of them one pass instead of three. In isolation that
-# saves the call overhead of two passes:
+# Adam and the soft updates run once per *bank* (actors, critics, approximators). The actors'
+# step cannot join the others: their loss reads the critics *after* the critics' step. The
+# critics and the 12 approximators could share one flat block, so that their Adam step is one
+# pass instead of two. In isolation that saves the overhead of one pass:
 
 # %%
 from formation_np.optim import Adam
 
-banks = [np.zeros((n, 5_000), np.float32) for n in (4, 4, 12)]
+banks = [np.zeros((n, 5_000), np.float32) for n in (4, 12)]       # critics, approximators
 grads = [rng.standard_normal(b.shape).astype(np.float32) for b in banks]
 opts = [Adam(b, 1e-3) for b in banks]
-one_block = np.zeros((20, 5_000), np.float32)
+one_block = np.zeros((16, 5_000), np.float32)
 one_grad = np.concatenate(grads)
 one_opt = Adam(one_block, 1e-3)
-ab("Adam: three banks -> one flat block", lambda: [o.step(g) for o, g in zip(opts, grads)],
+ab("Adam: two banks -> one flat block", lambda: [o.step(g) for o, g in zip(opts, grads)],
    lambda: one_opt.step(one_grad))
 
 # %% [markdown]
-# Inside a real update the same change measured **1.006** (new/old, 1,600 interleaved
-# updates: no faster; `benchmarks/README.md`, "Tried and reverted"): the optimiser's time is
-# its elementwise arithmetic over 115k numbers, not its three calls, and a merged step has to
-# wait for the last bank's gradients, which by then have left the cache. The actors' step
-# cannot join anyway: their loss reads the critics *after* the critics' step.
+# Inside a real update the same change (all three banks' soft updates and the critics' and
+# approximators' Adam steps in one block) measured **1.006** new/old, with the A/A (the same
+# code against itself) at 1.001: no faster (`benchmarks/README.md`, "Tried and reverted"). The
+# optimiser's time is its elementwise arithmetic over 115k numbers, not its calls, and the
+# merged step has to wait for the critics' gradients, by which time the approximators' have
+# left the cache. Not kept; the picture below marks it so.
 #
 # ## 7. Both cores: the approximators in a worker process
-# One update runs on one core; the machine has two. The approximators' fit, Eq. (12), reads
-# only replayed $(o_j, a_j)$ and writes only the approximators, and the rest of the update reads
-# only the *target* approximators (in Eq. (13)), which change in the soft update at the very
-# end. So `formation_np.parallel.ParallelMADDPG` hands the approximators' whole part to a
-# second process that shares their arrays (a memory-mapped block), and meanwhile runs the
-# critics and actors here. Messages of 16 bytes say "go", "the target means are ready" and
-# "done". Each side does exactly the one-process arithmetic on the same arrays, so the numbers
-# agree to the last bit, whichever side finishes first:
+# One update runs on one core; the machine has two. The approximators (agent $i$'s models of
+# agent $j$'s policy, $N(N-1) = 12$ networks, chapter 05) can learn beside the rest:
+#
+# * their fit, Eq. (12), reads only replayed $(o_j, a_j)$ and writes only the approximators;
+# * the rest of the update reads no approximator but the *target* approximators, once: their
+#   mean actions are the $a'_j$ of the critic target, Eq. (13).
+#
+# So `formation_np.parallel.ParallelMADDPG` gives the approximators' whole part to a second
+# process, the means of Eq. (13) included: it computes them first and hands them back, and
+# after that this process reads no approximator array at all, so the worker may step and
+# soft-update them whenever it likes. Meanwhile this process runs the critics and the actors.
+#
+# How the two processes share the arrays: one buffer (a file in `/dev/shm`, mapped into both
+# processes' memory with `mmap`), and on each side NumPy arrays that are views into it
+# (`np.ndarray(shape, dtype, buffer, offset)`): what one process writes, the other reads,
+# with no copy. Messages say *when* something is ready: 16 bytes on a pipe (command, batch
+# size, Adam's step count), "go", "means ready", "done"; a process waiting on a pipe sleeps
+# instead of spinning. Why a process and not a thread: NumPy's hundreds of small calls an
+# update each hold Python's global interpreter lock, so two threads mostly take turns (a thread
+# version measured slower in session 2: 3.84 against 2.88 ms).
+#
+# The update as this process runs it (the worker's loop is `formation_np.parallel.serve`):
 
 # %%
 from formation_np.parallel import ParallelMADDPG
 
-cfg32 = cfg.replace(dtype="float32")
-one = MADDPG(N, O, A, cfg32, np.random.default_rng(1))
-two = ParallelMADDPG(N, O, A, cfg32, np.random.default_rng(1))
-for _ in range(5):
-    assert one.update(batch) == two.update(batch)               # every loss, bit for bit
-assert all(np.array_equal(a, b) for a, b in zip(one.arrays().values(), two.arrays().values()))
-ab("update: one process -> two processes", lambda: one.update(batch), lambda: two.update(batch))
-two.close()
+book.show(ParallelMADDPG.update)
 
 # %% [markdown]
-# Two details made the difference (`benchmarks/README.md` has the A/Bs). The worker also
-# makes the target approximators' means that Eq. (13) needs; while it does, this process runs
-# the forward passes that read no step of this update (the critics' of Eq. (11), the target
-# actors', the actors' of Eq. (10)), so neither side waits for the other. And the worker keeps
-# freed memory as the CLIs do (`runtime.keep_freed_memory`): without that, at batch 256 it
-# re-faulted its activations' pages every update and the main process waited 0.5 ms for it.
-# Training uses two processes by default (`TrainConfig.processes`); `processes=1` gives the
-# same numbers in one.
+# Each side does exactly the one-process arithmetic on the same arrays, so the numbers agree to
+# the last bit, whichever side finishes first. Here the worker is also slowed down on purpose
+# (`FORMATION_NP_WORKER_DELAY`, seconds of sleep before each of its steps, a hook for the
+# tests): the numbers do not change.
+
+# %%
+import os
+
+cfg32 = cfg.replace(dtype="float32")
+single = MADDPG(N, O, A, cfg32, np.random.default_rng(1))
+os.environ["FORMATION_NP_WORKER_DELAY"] = "0.003"
+slowed = ParallelMADDPG(N, O, A, cfg32, np.random.default_rng(1))
+del os.environ["FORMATION_NP_WORKER_DELAY"]
+dual = ParallelMADDPG(N, O, A, cfg32, np.random.default_rng(1))
+for _ in range(5):
+    out = single.update(batch)
+    assert out == slowed.update(batch) == dual.update(batch)      # every loss, bit for bit
+assert all(np.array_equal(a, b) and np.array_equal(a, c) for a, b, c in
+           zip(single.arrays().values(), slowed.arrays().values(), dual.arrays().values()))
+slowed.close()
+print(f"this machine has {os.cpu_count()} cores")
+ab("update: one process -> two processes", lambda: single.update(batch), lambda: dual.update(batch))
+dual.close()
+
+# %% [markdown]
+# Two processes pay only if a second core is free: on a busy machine they can be slower than
+# one. Two details made the difference (`benchmarks/README.md` has the A/Bs). First, while the
+# worker makes the means, this process runs the forward passes whose inputs no step of this
+# update has changed yet (the critics' of Eq. (11), the target actors', the actors' of
+# Eq. (10)), so neither side waits for the other (without them, this process waited ~0.25 ms
+# for the means). Second, the worker keeps freed memory as the CLIs do
+# (`runtime.keep_freed_memory`): without that, at batch 256 it faulted its activations' memory
+# pages in afresh every update, and this process waited 0.5 ms for it. Training uses two
+# processes by default (`TrainConfig.processes`); `processes=1` gives the same numbers in one.
 #
 # ## The measured steps, in one picture
 
 # %%
 import matplotlib.pyplot as plt
 
-fig, ax = plt.subplots(figsize=(7, 3.2))
+NOT_KEPT = {"Adam: two banks -> one flat block"}     # wins alone, measured no faster in the update
+fig, ax = plt.subplots(figsize=(7, 3.6))
 names = list(results)
-ax.barh(names, [results[n] for n in names], color="tab:blue")
+ax.barh(names, [results[n] for n in names],
+        color=["tab:gray" if n in NOT_KEPT else "tab:blue" for n in names])
 ax.axvline(1.0, color="k", lw=0.8)
 ax.set_xlabel("speed-up (slow time / fast time), this run")
+ax.set_title("grey: wins alone, measured no faster in the update, not kept", fontsize=9)
 ax.invert_yaxis()
 fig.tight_layout()
 print(book.save(fig, "11_speedups.png"))
 
 # %% [markdown]
-# In the fast update these steps are confined to `formation_np.nn` and `formation_np.maddpg`:
+# In the fast update these steps are confined to `formation_np.nn`, `formation_np.maddpg` and
+# (step 7) `formation_np.parallel`:
 # the with-ones inputs go through private methods (`MLP._forward_ones`, `MADDPG._critic_loss`
 # and its siblings), and the public methods take plain observations. Two more tricks live
 # there: the critic's input gradient is computed only for the $A$ columns of $a_i$
@@ -243,12 +299,17 @@ print(book.save(fig, "11_speedups.png"))
 # ## Exercises
 # 1. Time `plain.update` and `MADDPG.update` at batch 32 and at batch 1024. Where does the
 #    fast update's advantage shrink, and why? *Hint:* per-call overhead against arithmetic.
+#    Keep float64 (`plain` always computes in float64), and make a new `cfg` with
+#    `batch_size=S` for each size.
 # 2. Stack the plain reference's four critics by hand (`np.stack` of their weights) and check
 #    one batched forward against the four plain ones. *Hint:* `plain.Agents.from_fast(fast)`
-#    gives them; the stacked bias is (4, 1, out) so that it broadcasts over the batch.
-# 3. In `ParallelMADDPG.update`, move `self.worker.means(...)` to just after `go(...)`, ahead
-#    of the three forward passes. Do the numbers still agree? Is it slower, and by about how
-#    much? *Hint:* `python -m formation_np.bench --quick` before and after; the worker needs the
-#    time of one target forward pass of 12 networks to make the means.
+#    gives them: `ref.critic[i].W[l]` is (in, out), `.b[l]` is (out,), the input width is
+#    $D = N(O + A)$; the stacked bias is (4, 1, out) so that it broadcasts over the batch.
+# 3. In `ParallelMADDPG.update` (listed in step 7), move `self.worker.means(...)` to just after
+#    `go(...)`, ahead of the three forward passes. Do the numbers still agree? Is it slower,
+#    and by about how much? *Hint:* `python -m formation_np.bench --quick` before and after
+#    (and `git checkout formation_np/parallel.py` after), or, without editing the library,
+#    wrap the worker's `go` so that it waits for the means at once, as the solution does. The
+#    worker needs the time of one target forward pass of 12 networks to make the means.
 #
 # Solutions: `chapters/solutions/11_making_it_fast.py`.

@@ -1,6 +1,7 @@
 """The approximators' update on the second core: one worker process over shared memory.
 
-Why it can run beside the rest of an update (:meth:`formation_np.maddpg.MADDPG.update`):
+Why it can run beside the rest of an update (the steps of :mod:`formation_np.maddpg`'s
+docstring, :meth:`~formation_np.maddpg.MADDPG.update`):
 
 * step 1, the approximators' fit of Eq. (12) and its Adam step, reads only the replayed
   (o_j, a_j) and writes only the approximators and their Adam moments;
@@ -9,30 +10,41 @@ Why it can run beside the rest of an update (:meth:`formation_np.maddpg.MADDPG.u
   updates at the end of the update.
 
 So the worker takes all of the approximators' part, the target approximators' means of
-Eq. (13) included, and this process all the rest. One update, this process on the left::
+Eq. (13) included, and this process all the rest. One update; time runs down, the two columns
+run at the same time, arrows are messages (with ``critic_input="own"`` no critic target needs
+the means: the command is GO, and the worker starts with Eq. (12))::
 
-    write (o, a, o') into shared memory, "go" ------>  the target approximators' means on o'_j
-    the critics' forward pass of Eq. (11)                 (the a'_j of Eq. (13))
-    wait for the means <----------------------------  "means ready"
-    the rest of Eq. (13), the critics' backward        Eq. (12) forward and backward, clip,
-      pass, clip, Adam; the actors, Eq. (10);            Adam step, soft update of the target
-      the soft updates of their targets                  approximators (their only reader,
-    wait <------------------------------------------     (13), has read them)
-                                                       "done": the loss; the approximators'
-                                                         mean actions (for approx_error)
+    this process                                       the worker
+    ------------                                       ----------
+    write (o, a, o') into shared memory
+    "go" (GO_MEANS) -------------------------------->  the target approximators' means on o'_j
+    forward passes whose inputs no step of this          (the a'_j of Eq. (13)), written into
+      update changes: the critics' of (11), the          shared memory
+      target actors', the actors' of (10)
+    wait <-------------------------------------------  "means ready" (MEANS)
+    the target critics' Q'(s', a') and y of (13);      Eq. (12) forward and backward, clip,
+      the critics' backward pass, clip, Adam;            Adam step, soft update of the target
+      the actors' step, Eq. (10); the soft               approximators (safe: their only use
+      updates of the actors' and critics' targets        in this update, the means, is done)
+    wait <-------------------------------------------  "done" (DONE): the loss, and the
+                                                         approximators' mean actions (for the
+                                                         diagnostic ``approx_error``)
 
-The critics' forward pass moved ahead of the critic targets is the same arithmetic on the same
-(not yet updated) critics: it only fills the time the worker needs for the means. Each side
-does exactly the arithmetic of the one-process update, on the same arrays, and neither writes
-what the other reads in between: the result is bit for bit the one-process result, whichever
-side finishes first (``tests/test_parallel.py``).
+Each side does exactly the arithmetic of the one-process update, on the same arrays, and
+neither writes what the other reads in between: the result is bit for bit the one-process
+result, whichever side finishes first (``tests/test_parallel.py``).
 
 The worker is a fresh ``python -m formation_np.parallel`` process (not a fork: safe beside
 threads, in notebooks, on macOS, and in scripts without an ``if __name__ == "__main__"`` guard).
 It builds its own :class:`MADDPG` and points its approximators, their targets and their Adam
-moments at the shared block; the minibatch and the results pass through the same block; the
-messages are 16 bytes on its stdin and a pipe of its own (a message costs ~12 us to wake a
-waiting process, measured).
+moments at the shared block: an unnamed file in /dev/shm that both processes ``mmap``, every
+array a NumPy view into it. The minibatch and the results pass through the same block; the
+messages, which say *when* something is ready, are 16 bytes (``struct "<iiq"``: command, batch
+size, Adam's step count) on its stdin and a pipe of its own. Waking a process that waits on a
+pipe took ~12 us on the 2-core development machine (a ping-pong of one byte; ~0.7 us spinning
+on shared memory, which would burn the core a second training needs). A process and not a
+thread, because NumPy's hundreds of small calls an update each hold Python's global
+interpreter lock: a thread version measured slower (benchmarks/README.md).
 """
 from __future__ import annotations
 
@@ -245,9 +257,11 @@ class ParallelMADDPG(MADDPG):
     (or use it as a context manager) to stop the worker, after which it updates in this process.
     Without policy estimation there is nothing to hand over, and it is plain :class:`MADDPG`;
     if the worker cannot start (a system without ``pass_fds``), a RuntimeWarning says so and
-    it is plain :class:`MADDPG` too. An update that raises (a non-finite loss) stops part-way,
-    as in one process, except that the approximators have taken all of their step, soft update
-    included.
+    it is plain :class:`MADDPG` too. An update that raises stops part-way, as in one process,
+    except for the order of the two halves: after an error in this process (a critic's or
+    actor's loss gone non-finite) the approximators have taken all of their step, soft update
+    included; after a non-finite approximator loss the approximators have taken no step, but
+    the critics and actors have taken theirs (one process stops before them).
 
     Give this process one BLAS thread (the CLIs and ``formation_np.book`` do:
     ``runtime.set_threads(1)``), or its products take the worker's core: measured at the

@@ -120,5 +120,5 @@ def test_10_selfish_robot_and_actuation_noise(sols):
 def test_chapter_11_stacked_critics_and_the_early_wait():
     s = solution("11")
     assert s.exercise_2() < 1e-12
-    same, ratio = s.exercise_3(updates=5)
-    assert same and ratio > 0
+    same, ratio, ms = s.exercise_3(updates=5)
+    assert same and ratio > 0 and np.isfinite(ms)

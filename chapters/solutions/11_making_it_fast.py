@@ -46,7 +46,10 @@ def exercise_1(batches=(32, 1024), reps=20):
 
 def exercise_2(S=16):
     """The four plain critics stacked by hand: W_l (4, in, out), b_l (4, 1, out); one batched
-    forward against the four plain ones. Returns the largest difference (float64: ~1e-15)."""
+    forward against the four plain ones. Returns the largest difference: 0.0 exactly, since
+    the stacked matmul makes the same BLAS call for each network as the plain one does (step
+    1's point); the bias added after the product, in both, rounds alike too.
+    """
     fast, batch = _setup(S)
     ref = plain.Agents.from_fast(fast)
     D = N * (O + A)
@@ -76,21 +79,28 @@ def wait_early(agent: ParallelMADDPG) -> None:
 
 def exercise_3(updates=300, S=130):
     """The numbers agree (the order of reads that touch no written array does not matter), and
-    the update is slower by about the time the worker needs for the means (~0.2 ms here, the
-    target forward pass of 12 networks), during which this process now waits instead of
-    running the three forward passes. Returns (identical, early / as shipped)."""
+    the update is slower by about the time the worker needs for the means (~0.3-0.5 ms here,
+    the target forward pass of 12 networks), during which this process now waits instead of
+    running the three forward passes. The two learners alternate update by update, so that
+    the machine's load hits both alike. Returns (identical, early / as shipped, the difference
+    in ms)."""
     normal, batch = _setup(S, "float32", ParallelMADDPG, seed=1)
     early, _ = _setup(S, "float32", ParallelMADDPG, seed=1)
     wait_early(early)
     try:
         same = all(normal.update(batch) == early.update(batch) for _ in range(5))
         same &= all(np.array_equal(a, b) for a, b in zip(normal.arrays().values(), early.arrays().values()))
-        t_normal = _median_s(lambda: normal.update(batch), updates)
-        t_early = _median_s(lambda: early.update(batch), updates)
+        times = {"normal": [], "early": []}
+        for _ in range(updates):
+            for name, agent in (("normal", normal), ("early", early)):
+                t0 = time.perf_counter()
+                agent.update(batch)
+                times[name].append(time.perf_counter() - t0)
     finally:
         normal.close()
         early.close()
-    return same, t_early / t_normal
+    t_normal, t_early = (float(np.median(times[k])) for k in ("normal", "early"))
+    return same, t_early / t_normal, 1e3 * (t_early - t_normal)
 
 
 if __name__ == "__main__":
@@ -102,6 +112,7 @@ if __name__ == "__main__":
     err = exercise_2()
     print(f"11.2 stacked critics vs the plain ones: largest difference {err:.1e}")
     assert err < 1e-12
-    same, ratio = exercise_3()
-    print(f"11.3 waiting early: numbers identical {same}, time early / as shipped {ratio:.2f}")
-    assert same
+    same, ratio, ms = exercise_3()
+    print(f"11.3 waiting early: numbers identical {same}, time early / as shipped {ratio:.2f} "
+          f"({ms:+.2f} ms an update)")
+    assert same and ratio > 1
