@@ -202,6 +202,8 @@ class MADDPG:
         N, O, A = self.N, self.O, self.A
         obs, act, rew, next_obs, done = (np.asarray(x, self.actors.dtype) for x in batch)
         S = obs.shape[0]
+        if S < 1:
+            raise ValueError("batch must hold at least one transition (S >= 1), got S = 0")
         if (obs.shape != (S, N, O) or next_obs.shape != (S, N, O) or act.shape != (S, N, A)
                 or rew.shape != (S, N) or done.shape != (S, N)):
             raise ValueError(f"batch must hold obs and next_obs (S, {N}, {O}), act (S, {N}, {A}), "

@@ -70,9 +70,22 @@ from formation_np.runtime import get_threads
 
 GO, GO_MEANS, QUIT = 1, 2, 3       # commands: the means of Eq. (13) first with GO_MEANS
 DONE, NON_FINITE, MEANS = 0, 1, 2     # replies
-_MSG = struct.Struct("<iiq")            # command, batch size S, Adam's step count before the step
+_MSG = struct.Struct("<iiqd")           # command, batch size S, Adam's step count before the step, lr
 _REPLY = struct.Struct("<iid")          # DONE | NON_FINITE | MEANS, unused, loss
 _ALIGN = 64                             # every array starts on its own cache line
+
+
+class WorkerError(RuntimeError):
+    """The approximators' worker process ended, or replied out of turn."""
+
+
+def _ended(proc) -> WorkerError:
+    try:
+        code = proc.wait(timeout=1)          # reaped, so that the exit code is known
+    except subprocess.TimeoutExpired:
+        code = None
+    return WorkerError(f"the approximators' worker process ended (exit code {code}); its "
+                       "error, if any, is printed above")
 
 
 def layout(n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig) -> dict:
@@ -145,26 +158,41 @@ class ApproxWorker:
         # memory goes when the last mapping does), passed to the worker as an open descriptor
         with tempfile.TemporaryFile(dir="/dev/shm" if os.path.isdir("/dev/shm") else None) as f:
             f.truncate(lay["size"])
+            if hasattr(os, "posix_fallocate"):
+                # the pages now: a full /dev/shm is an OSError here (and the one-process
+                # fallback), not a SIGBUS at the first write into a sparse file
+                os.posix_fallocate(f.fileno(), 0, lay["size"])
             block = mmap.mmap(f.fileno(), lay["size"])
             self.views = _views(block, lay, agent.actors.dtype)
             _adopt(agent, self.views, copy=True)
             self._start(agent, f.fileno(), lay["size"])
 
     def _start(self, agent: MADDPG, block_fd: int, size: int) -> None:
-        self._pending = 0                        # messages sent that still owe their reply
+        self._pending = 0                        # replies still owed to the last "go"
+        self.stepped = False                     # has the worker taken the last go's step?
         spec = {"fd": block_fd, "size": size, "n_agents": agent.N, "obs_dim": agent.O,
-                "act_dim": agent.A, "config": _config_json(agent.config)}
+                "act_dim": agent.A, "config": _config_json(agent.config),
+                "blas_threads": get_threads()}
         reply_r, reply_w = os.pipe()
-        # one BLAS thread (this process has the other core), and this very formation_np
-        # importable even when it was found through a sys.path entry of this process only
+        # this very formation_np, even when it was found through a sys.path entry of this
+        # process only: its folder is the worker's cwd (first on the path of ``-m``) and on
+        # PYTHONPATH. BLAS threads: as many as this process has (serve() sets them; OpenBLAS's
+        # numbers depend on the count), one to start with
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
                "MKL_NUM_THREADS": "1", "PYTHONPATH": path}
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "formation_np.parallel", str(reply_w)],
-            stdin=subprocess.PIPE, pass_fds=(reply_w, block_fd), env=env,
-            start_new_session=True)              # Ctrl-C goes to us, not the worker: see serve()
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "formation_np.parallel", str(reply_w)],
+                stdin=subprocess.PIPE, pass_fds=(reply_w, block_fd), env=env, cwd=root,
+                start_new_session=True)          # Ctrl-C goes to us, not the worker: see serve()
+        except BaseException as e:
+            os.close(reply_r)
+            os.close(reply_w)
+            if isinstance(e, (AssertionError, ValueError)):   # Windows asserts: no pass_fds
+                raise OSError(f"cannot pass descriptors to a process here ({e})") from None
+            raise
         os.close(reply_w)
         self._out, self._in = self._proc.stdin.fileno(), reply_r
         # stops the worker and frees the block on close(), garbage collection or exit
@@ -175,16 +203,18 @@ class ApproxWorker:
             raise RuntimeError("the approximators' worker process did not start "
                                "(its error, if any, is printed above)")
 
-    def go(self, xo: np.ndarray, xn: np.ndarray, act: np.ndarray, adam_t: int,
+    def go(self, xo: np.ndarray, xn: np.ndarray, act: np.ndarray, adam_t: int, lr: float,
            means: bool) -> None:
         """Start the approximators' part: xo, xn (S, N, O + 1) with their ones column, act
-        (S, N, A); Adam's step count before the step; ``means``: compute the target
+        (S, N, A); Adam's step count before the step and its learning rate (this process's
+        optimiser's, so that a change to it counts); ``means``: compute the target
         approximators' means first (:meth:`means`)."""
         S = xo.shape[0]
         for name, x in (("xo", xo), ("xn", xn), ("act", act)):
             self.views[name][:x.size] = x.reshape(-1)
-        self._send(GO_MEANS if means else GO, S, adam_t)
-        self._pending = 2 if means else 1
+        # owed before sent: an interrupt between the two must not lose the count
+        self._pending, self.stepped = (2 if means else 1), False
+        self._send(GO_MEANS if means else GO, S, adam_t, lr)
 
     def means(self, S: int, K: int, A: int) -> np.ndarray:
         """Wait for the target approximators' means, (K, S, A) as ``MADDPG._target_means``
@@ -208,20 +238,20 @@ class ApproxWorker:
         data = _read(self._in, _REPLY.size)
         if len(data) < _REPLY.size:
             self._pending = 0
-            raise RuntimeError(f"the approximators' worker process ended (exit code "
-                               f"{self._proc.poll()}); its error, if any, is printed above")
+            raise _ended(self._proc)
         status, _, loss = _REPLY.unpack(data)
         self._pending -= 1
+        self.stepped |= status == DONE       # the worker has taken its Adam step
         if status not in expected:
-            raise RuntimeError(f"the approximators' worker replied {status}, expected {expected}")
+            raise WorkerError(f"the approximators' worker replied {status}, expected {expected}")
         return status, loss
 
-    def _send(self, cmd: int, S: int = 0, t: int = 0) -> None:
+    def _send(self, cmd: int, S: int = 0, t: int = 0, lr: float = 0.0) -> None:
         try:
-            os.write(self._out, _MSG.pack(cmd, S, t))
-        except (BrokenPipeError, OSError):
-            raise RuntimeError(f"the approximators' worker process ended (exit code "
-                               f"{self._proc.poll()}); its error, if any, is printed above") from None
+            os.write(self._out, _MSG.pack(cmd, S, t, lr))
+        except OSError:
+            self._pending = 0
+            raise _ended(self._proc) from None
 
     def close(self) -> None:
         """Stop the worker (the shared block stays mapped here while the agent uses it)."""
@@ -230,7 +260,7 @@ class ApproxWorker:
 
 def _shutdown(proc, fd) -> None:
     try:
-        proc.stdin.write(_MSG.pack(QUIT, 0, 0))
+        proc.stdin.write(_MSG.pack(QUIT, 0, 0, 0.0))
         proc.stdin.close()
     except (OSError, ValueError):
         pass
@@ -263,10 +293,12 @@ class ParallelMADDPG(MADDPG):
     included; after a non-finite approximator loss the approximators have taken no step, but
     the critics and actors have taken theirs (one process stops before them).
 
-    Give this process one BLAS thread (the CLIs and ``formation_np.book`` do:
-    ``runtime.set_threads(1)``), or its products take the worker's core: measured at the
-    reference size, 1.8-2.2 ms an update with one thread, 3.7-4.1 ms with two. A RuntimeWarning
-    says so when it finds more.
+    The worker's Adam takes this process's ``opts["approx"].lr`` and step count with every
+    update, so a learning-rate schedule works as in one process; the worker runs as many BLAS
+    threads as this process (OpenBLAS's numbers depend on the count). Give this process one
+    (the CLIs and ``formation_np.book`` do: ``runtime.set_threads(1)``), or the two processes'
+    products take each other's cores: measured at the reference size, 1.8-2.2 ms an update
+    with one thread, 3.7-4.1 ms with two. A RuntimeWarning says so when it finds more.
     """
 
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig,
@@ -276,8 +308,9 @@ class ParallelMADDPG(MADDPG):
         threads = get_threads()
         if config.policy_estimation and threads is not None and threads > 1:
             warnings.warn(f"this process runs {threads} BLAS threads beside the approximators' "
-                          "worker process: call formation_np.runtime.set_threads(1) first for "
-                          "the full speed (the numbers are the same)", RuntimeWarning, stacklevel=2)
+                          "worker process (which takes as many, so that the numbers stay the "
+                          "same): call formation_np.runtime.set_threads(1) first for the full "
+                          "speed", RuntimeWarning, stacklevel=2)
         if config.policy_estimation:
             try:
                 self.worker = ApproxWorker(self)
@@ -293,8 +326,8 @@ class ParallelMADDPG(MADDPG):
             return super().update(batch)     # the same update in this process, on the same arrays
         xo, xn = self._with_ones(obs), self._with_ones(next_obs)
         opt, K = self.opts["approx"], self.approx.K
-        self.worker.go(xo, xn, act, opt.t, means=self.joint)              # 1. there
         try:
+            self.worker.go(xo, xn, act, opt.t, opt.lr, means=self.joint)  # 1. there
             # while the worker makes the means: the forward passes that read no step of this
             # update (the critics' of 3., the target actors' of 2., the actors' of 4.)
             critic_forward = self._critic_forward(xo, act)
@@ -311,6 +344,8 @@ class ParallelMADDPG(MADDPG):
             # an error here, or a Ctrl-C while waiting: collect the replies still owed, so that
             # the next update does not read this one's
             self.worker.drain()
+            if self.worker.stepped:
+                opt.t += 1                    # the worker took its step all the same
             raise
         if not finite:
             self._step("approx", loss)        # raises NonFiniteLossError, as in one process
@@ -341,7 +376,7 @@ def serve(reply_fd: int) -> int:
     # ends when the main process closes its end of the pipe
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
-    from formation_np.runtime import keep_freed_memory
+    from formation_np.runtime import keep_freed_memory, set_threads
     keep_freed_memory()          # as the CLIs do: freed activations are reused, not re-faulted
     fin = sys.stdin.buffer.raw.fileno() if hasattr(sys.stdin.buffer, "raw") else 0
     line = b""
@@ -354,6 +389,8 @@ def serve(reply_fd: int) -> int:
     from formation_np.checkpoint import config_from_json
     cfg = config_from_json(spec["config"])
     N, O, A = spec["n_agents"], spec["obs_dim"], spec["act_dim"]
+    if spec.get("blas_threads"):
+        set_threads(spec["blas_threads"])
     block = mmap.mmap(spec["fd"], spec["size"])
     os.close(spec["fd"])
     agent = MADDPG(N, O, A, cfg, np.random.default_rng(0))   # its weights come from the block
@@ -367,7 +404,7 @@ def serve(reply_fd: int) -> int:
         msg = _read(fin, _MSG.size)
         if len(msg) < _MSG.size:
             break
-        cmd, S, t = _MSG.unpack(msg)
+        cmd, S, t, lr = _MSG.unpack(msg)
         if cmd not in (GO, GO_MEANS):
             break
         if delay:
@@ -381,7 +418,7 @@ def serve(reply_fd: int) -> int:
         loss = agent._approx_loss(xo, act)
         finite = math.isfinite(loss)
         if finite:                       # (a non-finite loss takes no step, as in one process)
-            opt.t = t
+            opt.t, opt.lr = t, lr
             agent._step("approx", loss)
             soft_update(agent.targets["approx"].params, agent.approx.params, cfg.tau,
                         buf=agent.approx.grads)
@@ -391,4 +428,7 @@ def serve(reply_fd: int) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(serve(int(sys.argv[1])))
+    try:
+        raise SystemExit(serve(int(sys.argv[1])))
+    except BrokenPipeError:              # the main process has gone: nothing to tell it
+        raise SystemExit(0)

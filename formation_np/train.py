@@ -65,7 +65,7 @@ from formation_np.config import DEFAULT_PRESET, PRESETS, EnvConfig, TrainConfig,
 from formation_np.env import FormationEnv, observation_slices
 from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
 from formation_np.maddpg import MADDPG, NonFiniteLossError
-from formation_np.parallel import ParallelMADDPG
+from formation_np.parallel import ParallelMADDPG, WorkerError
 from formation_np.replay import ReplayBuffer
 from formation_np.scenario import Scenario, load_scenario, paper_scenario
 
@@ -759,6 +759,11 @@ def _run(args) -> int:
     except NonFiniteLossError as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
+    except WorkerError as e:
+        # resume.npz, written at every evaluation, is a consistent state to go on from
+        hint = f"; resume with --resume --out {out}" if (out / "resume.npz").is_file() else ""
+        print(f"error: {e}{hint}", file=sys.stderr)
+        return 4
     except TrainingStopped as e:
         hint = f"; resume with --resume --out {out}" if e.saved is not None else ""
         print(f"stopped: {e}{hint}", file=sys.stderr)

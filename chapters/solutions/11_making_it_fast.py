@@ -69,8 +69,8 @@ def wait_early(agent: ParallelMADDPG) -> None:
     w = agent.worker
     go, wait_means, got = w.go, w.means, {}
 
-    def go_then_wait(xo, xn, act, adam_t, means):
-        go(xo, xn, act, adam_t, means)
+    def go_then_wait(xo, *args, means):
+        go(xo, *args, means=means)
         if means:
             got["m"] = wait_means(xo.shape[0], agent.approx.K, agent.A)
     w.go = go_then_wait
