@@ -63,7 +63,7 @@ import weakref
 import numpy as np
 
 from formation_np.config import TrainConfig
-from formation_np.maddpg import MADDPG, NonFiniteLossError
+from formation_np.maddpg import MADDPG
 from formation_np.nn import MLP
 from formation_np.optim import soft_update
 from formation_np.runtime import get_threads
