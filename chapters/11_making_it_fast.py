@@ -216,9 +216,9 @@ ab("Adam: two banks -> one flat block", lambda: [o.step(g) for o, g in zip(opts,
 # How the two processes share the arrays: one buffer (a file in `/dev/shm`, mapped into both
 # processes' memory with `mmap`), and on each side NumPy arrays that are views into it
 # (`np.ndarray(shape, dtype, buffer, offset)`): what one process writes, the other reads,
-# with no copy. Messages say *when* something is ready: 16 bytes on a pipe (command, batch
-# size, Adam's step count), "go", "means ready", "done"; a process waiting on a pipe sleeps
-# instead of spinning. Why a process and not a thread: NumPy's hundreds of small calls an
+# with no copy. Messages say *when* something is ready: a few numbers on a pipe (the command,
+# the batch size, Adam's step count and learning rate, ...), "go", "means ready", "done"; a
+# process waiting on a pipe sleeps instead of spinning. Why a process and not a thread: NumPy's hundreds of small calls an
 # update each hold Python's global interpreter lock, so two threads mostly take turns (a thread
 # version measured slower in session 2: 3.84 against 2.88 ms).
 #

@@ -169,6 +169,19 @@ class MLP:
         assert all(np.shares_memory(L, flat) for L in Ls)
         return Ls, [L[:, :-1] for L in Ls], [L[:, -1:] for L in Ls]
 
+    # copy.deepcopy and pickle give params and grads back as new arrays, and NumPy keeps no
+    # views across a copy: the layer views are rebuilt on them (else they would point at the
+    # old arrays, and a copied network would learn on stale weights)
+    _VIEWS = ("layers", "weights", "biases", "dlayers", "dweights", "dbiases")
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.layers, self.weights, self.biases = self._views(self.params)
+        self.dlayers, self.dweights, self.dbiases = self._views(self.grads)
+
     def copy(self) -> "MLP":
         """An independent network with the same shape and parameters (e.g. a target network)."""
         new = object.__new__(MLP)

@@ -39,10 +39,13 @@ threads, in notebooks, on macOS, and in scripts without an ``if __name__ == "__m
 It builds its own :class:`MADDPG` and points its approximators, their targets and their Adam
 moments at the shared block: an unnamed file in /dev/shm that both processes ``mmap``, every
 array a NumPy view into it. The minibatch and the results pass through the same block; the
-messages, which say *when* something is ready, are 16 bytes (``struct "<iiq"``: command, batch
-size, Adam's step count) on its stdin and a pipe of its own. Waking a process that waits on a
-pipe took ~12 us on the 2-core development machine (a ping-pong of one byte; ~0.7 us spinning
-on shared memory, which would burn the core a second training needs). A process and not a
+messages, which say *when* something is ready, are a few numbers packed with ``struct`` on the
+worker's stdin and on a pipe of its own: a command with the batch size, Adam's step count and
+learning rate, the number of the go and the BLAS thread count; a reply with its status, the
+go's number and the loss. After an update stopped part-way (an error, a Ctrl-C), a SYNC
+message drops whatever replies are left, so the next update cannot read them. Waking a process
+that waits on a pipe took ~12 us on the 2-core development machine (a ping-pong of one byte;
+~0.7 us spinning on shared memory, which would burn the core a second training needs). A process and not a
 thread, because NumPy's hundreds of small calls an update each hold Python's global
 interpreter lock: a thread version measured slower (benchmarks/README.md).
 """
@@ -68,10 +71,17 @@ from formation_np.nn import MLP
 from formation_np.optim import soft_update
 from formation_np.runtime import get_threads
 
-GO, GO_MEANS, QUIT = 1, 2, 3       # commands: the means of Eq. (13) first with GO_MEANS
-DONE, NON_FINITE, MEANS = 0, 1, 2     # replies
-_MSG = struct.Struct("<iiqd")           # command, batch size S, Adam's step count before the step, lr
-_REPLY = struct.Struct("<iid")          # DONE | NON_FINITE | MEANS, unused, loss
+try:
+    import fcntl                        # POSIX; elsewhere the worker cannot start anyway
+except ImportError:                     # (no pass_fds): the one-process fallback
+    fcntl = None
+
+GO, GO_MEANS, QUIT, SYNC = 1, 2, 3, 4   # commands (GO_MEANS: the means of Eq. (13) first)
+DONE, NON_FINITE, MEANS, SYNCED = 0, 1, 2, 3                                # replies
+# command, S (SYNC: its tag), Adam's step count before the step, lr, the go's number, BLAS threads
+_MSG = struct.Struct("<iiqdqi")
+# status, tag (of a SYNC), the go's number, Adam's step count after it, loss
+_REPLY = struct.Struct("<iiqqd")
 _ALIGN = 64                             # every array starts on its own cache line
 
 
@@ -168,12 +178,17 @@ class ApproxWorker:
             self._start(agent, f.fileno(), lay["size"])
 
     def _start(self, agent: MADDPG, block_fd: int, size: int) -> None:
-        self._pending = 0                        # replies still owed to the last "go"
-        self.stepped = False                     # has the worker taken the last go's step?
+        self.owner = os.getpid()
+        self._go = self._tag = 0                 # the last go's number, the last SYNC's tag
+        self.dirty = False                       # a go whose replies may still be in the pipe
         spec = {"fd": block_fd, "size": size, "n_agents": agent.N, "obs_dim": agent.O,
                 "act_dim": agent.A, "config": _config_json(agent.config),
                 "blas_threads": get_threads()}
         reply_r, reply_w = os.pipe()
+        # descriptors 0-2 become the worker's stdio: with one of ours closed (a script run as
+        # ``python x.py <&-``) the block or the pipe may have got one of those numbers
+        reply_w = _above_stdio(reply_w, close=True)
+        spec["fd"] = moved = _above_stdio(block_fd)
         # this very formation_np, even when it was found through a sys.path entry of this
         # process only: its folder is the worker's cwd (first on the path of ``-m``) and on
         # PYTHONPATH. BLAS threads: as many as this process has (serve() sets them; OpenBLAS's
@@ -185,18 +200,19 @@ class ApproxWorker:
         try:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "formation_np.parallel", str(reply_w)],
-                stdin=subprocess.PIPE, pass_fds=(reply_w, block_fd), env=env, cwd=root,
+                stdin=subprocess.PIPE, pass_fds=(reply_w, moved), env=env, cwd=root,
                 start_new_session=True)          # Ctrl-C goes to us, not the worker: see serve()
         except BaseException as e:
-            os.close(reply_r)
-            os.close(reply_w)
+            for fd in {reply_r, reply_w, moved} - {block_fd}:
+                os.close(fd)
             if isinstance(e, (AssertionError, ValueError)):   # Windows asserts: no pass_fds
                 raise OSError(f"cannot pass descriptors to a process here ({e})") from None
             raise
-        os.close(reply_w)
+        for fd in {reply_w, moved} - {block_fd}:
+            os.close(fd)
         self._out, self._in = self._proc.stdin.fileno(), reply_r
         # stops the worker and frees the block on close(), garbage collection or exit
-        self._closer = weakref.finalize(self, _shutdown, self._proc, reply_r)
+        self._closer = weakref.finalize(self, _shutdown, self._proc, reply_r, self.owner)
         os.write(self._out, (json.dumps(spec) + "\n").encode())
         if _read(self._in, 5) != b"ready":
             self.close()
@@ -212,8 +228,8 @@ class ApproxWorker:
         S = xo.shape[0]
         for name, x in (("xo", xo), ("xn", xn), ("act", act)):
             self.views[name][:x.size] = x.reshape(-1)
-        # owed before sent: an interrupt between the two must not lose the count
-        self._pending, self.stepped = (2 if means else 1), False
+        self.dirty = True                # until its last reply is read: see resync()
+        self._go += 1
         self._send(GO_MEANS if means else GO, S, adam_t, lr)
 
     def means(self, S: int, K: int, A: int) -> np.ndarray:
@@ -226,31 +242,41 @@ class ApproxWorker:
         """Wait for the end of the approximators' part: (loss, finite, their mean actions
         (K, A, S), a view of the shared block)."""
         status, loss = self._reply(DONE, NON_FINITE)
+        self.dirty = False
         return loss, status == DONE, self.views["mean"][:K * A * S].reshape(K, A, S)
 
-    def drain(self) -> None:
-        """After an error between :meth:`go` and :meth:`wait`: collect the replies still owed,
-        so that the worker is ready for the next update."""
-        while self._pending:
-            self._reply(DONE, NON_FINITE, MEANS)
+    def resync(self, adam_t: int) -> int:
+        """After an update stopped anywhere between :meth:`go` and :meth:`wait` (an error, a
+        Ctrl-C, even one that lost a reply already read, or a go never written): send SYNC and
+        drop every reply up to SYNC's own, so that the pipe is empty and the worker idle.
+        ``adam_t`` is this process's Adam step count before that go; returns the count after
+        it, as the worker knows it (one more if the worker took the step)."""
+        self._tag = (self._tag + 1) % (1 << 31)
+        self._send(SYNC, self._tag, adam_t)
+        while True:
+            status, tag, _, t, _ = self._raw_reply()
+            if status == SYNCED and tag == self._tag:
+                self.dirty = False
+                return t
 
-    def _reply(self, *expected: int) -> tuple[int, float]:
+    def _raw_reply(self) -> tuple:
         data = _read(self._in, _REPLY.size)
         if len(data) < _REPLY.size:
-            self._pending = 0
             raise _ended(self._proc)
-        status, _, loss = _REPLY.unpack(data)
-        self._pending -= 1
-        self.stepped |= status == DONE       # the worker has taken its Adam step
-        if status not in expected:
-            raise WorkerError(f"the approximators' worker replied {status}, expected {expected}")
+        return _REPLY.unpack(data)
+
+    def _reply(self, *expected: int) -> tuple[int, float]:
+        status, _, go, _, loss = self._raw_reply()
+        if status not in expected or go != self._go:
+            raise WorkerError(f"the approximators' worker replied {status} to go {go}, "
+                              f"expected {expected} to go {self._go}")
         return status, loss
 
     def _send(self, cmd: int, S: int = 0, t: int = 0, lr: float = 0.0) -> None:
+        # this process's BLAS threads, so that a change after the start counts there too
         try:
-            os.write(self._out, _MSG.pack(cmd, S, t, lr))
+            os.write(self._out, _MSG.pack(cmd, S, t, lr, self._go, get_threads() or 0))
         except OSError:
-            self._pending = 0
             raise _ended(self._proc) from None
 
     def close(self) -> None:
@@ -258,9 +284,21 @@ class ApproxWorker:
         self._closer()
 
 
-def _shutdown(proc, fd) -> None:
+def _above_stdio(fd: int, close: bool = False) -> int:
+    """``fd``, or a duplicate numbered 3 or more if it is 0-2 (closing ``fd`` if ``close``)."""
+    if fd > 2 or fcntl is None:
+        return fd
+    new = fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 3)
+    if close:
+        os.close(fd)
+    return new
+
+
+def _shutdown(proc, fd, owner: int) -> None:
+    if os.getpid() != owner:             # a forked child's copy: the worker is not its own
+        return
     try:
-        proc.stdin.write(_MSG.pack(QUIT, 0, 0, 0.0))
+        proc.stdin.write(_MSG.pack(QUIT, 0, 0, 0.0, 0, 0))
         proc.stdin.close()
     except (OSError, ValueError):
         pass
@@ -324,8 +362,13 @@ class ParallelMADDPG(MADDPG):
         S = obs.shape[0]
         if self.worker is None or S > self.worker.max_batch:
             return super().update(batch)     # the same update in this process, on the same arrays
+        if self.worker.owner != os.getpid():
+            raise RuntimeError("this learner's worker belongs to the process that made it (this "
+                               "is a fork of it): make a new learner here, or close() it first")
         xo, xn = self._with_ones(obs), self._with_ones(next_obs)
         opt, K = self.opts["approx"], self.approx.K
+        if self.worker.dirty:                # an earlier update stopped part-way: catch up
+            opt.t = self.worker.resync(opt.t)
         try:
             self.worker.go(xo, xn, act, opt.t, opt.lr, means=self.joint)  # 1. there
             # while the worker makes the means: the forward passes that read no step of this
@@ -340,12 +383,12 @@ class ParallelMADDPG(MADDPG):
                                               actor_forward)
             self._soft_updates(("actors", "critics"))      # 5. (the worker does the approximators')
             loss, finite, self._approx_mean = self.worker.wait(S, K, self.A)
-        except BaseException:
-            # an error here, or a Ctrl-C while waiting: collect the replies still owed, so that
-            # the next update does not read this one's
-            self.worker.drain()
-            if self.worker.stepped:
-                opt.t += 1                    # the worker took its step all the same
+        except BaseException as e:
+            # an error here, or a Ctrl-C anywhere: drop the replies still owed, so that the next
+            # update does not read this one's (a second Ctrl-C leaves ``dirty`` set, and the
+            # next update does it)
+            if not isinstance(e, WorkerError):
+                opt.t = self.worker.resync(opt.t)
             raise
         if not finite:
             self._step("approx", loss)        # raises NonFiniteLossError, as in one process
@@ -353,6 +396,10 @@ class ParallelMADDPG(MADDPG):
         out = {"approx": loss, **rest}
         self._finish(out, a_new, ())
         return out
+
+    def __getstate__(self):
+        # a copy (copy.deepcopy, pickle) is a learner of its own, updating in its own process
+        return {**self.__dict__, "worker": None}
 
     def close(self) -> None:
         """Stop the worker; later updates run in this process (on the same arrays)."""
@@ -389,8 +436,9 @@ def serve(reply_fd: int) -> int:
     from formation_np.checkpoint import config_from_json
     cfg = config_from_json(spec["config"])
     N, O, A = spec["n_agents"], spec["obs_dim"], spec["act_dim"]
-    if spec.get("blas_threads"):
-        set_threads(spec["blas_threads"])
+    blas = spec.get("blas_threads")
+    if blas:
+        set_threads(blas)
     block = mmap.mmap(spec["fd"], spec["size"])
     os.close(spec["fd"])
     agent = MADDPG(N, O, A, cfg, np.random.default_rng(0))   # its weights come from the block
@@ -399,14 +447,21 @@ def serve(reply_fd: int) -> int:
     opt, K = agent.opts["approx"], agent.approx.K
     # the tests slow the worker down with this, to show the numbers do not depend on timing
     delay = float(os.environ.get("FORMATION_NP_WORKER_DELAY", "0"))
+    done_go, done_t = 0, 0           # the last go taken, and Adam's step count after it
     os.write(reply_fd, b"ready")
     while True:
         msg = _read(fin, _MSG.size)
         if len(msg) < _MSG.size:
             break
-        cmd, S, t, lr = _MSG.unpack(msg)
+        cmd, S, t, lr, go, threads = _MSG.unpack(msg)
+        if cmd == SYNC:                  # after the last go: its count if it came, else theirs
+            os.write(reply_fd, _REPLY.pack(SYNCED, S, go, done_t if done_go == go else t, 0.0))
+            continue
         if cmd not in (GO, GO_MEANS):
             break
+        if threads and threads != blas:
+            set_threads(threads)
+            blas = threads
         if delay:
             time.sleep(delay)
         shape = (S, N, O + 1)
@@ -414,16 +469,17 @@ def serve(reply_fd: int) -> int:
         act = views["act"][:S * N * A].reshape(S, N, A)
         if cmd == GO_MEANS:              # the critic targets wait for these: they come first
             views["m_next"][:K * S * A] = agent._target_means(xn).reshape(-1)
-            os.write(reply_fd, _REPLY.pack(MEANS, 0, 0.0))
+            os.write(reply_fd, _REPLY.pack(MEANS, 0, go, t, 0.0))
         loss = agent._approx_loss(xo, act)
         finite = math.isfinite(loss)
+        opt.t, opt.lr = t, lr
         if finite:                       # (a non-finite loss takes no step, as in one process)
-            opt.t, opt.lr = t, lr
             agent._step("approx", loss)
             soft_update(agent.targets["approx"].params, agent.approx.params, cfg.tau,
                         buf=agent.approx.grads)
         views["mean"][:K * A * S] = agent._approx_mean.reshape(-1)
-        os.write(reply_fd, _REPLY.pack(DONE if finite else NON_FINITE, 0, loss))
+        done_go, done_t = go, opt.t
+        os.write(reply_fd, _REPLY.pack(DONE if finite else NON_FINITE, 0, go, opt.t, loss))
     return 0
 
 

@@ -16,13 +16,16 @@ sense: it is a process of our own, and keeps freed memory as the CLIs do).
 from __future__ import annotations
 
 import ctypes
+import functools
 import glob
 import os
 
 import numpy as np
 
 
+@functools.lru_cache(maxsize=None)
 def _openblas():
+    """numpy's OpenBLAS library, loaded once (the learner asks for the thread count often)."""
     here = os.path.dirname(np.__file__)
     for path in glob.glob(os.path.join(here, "..", "numpy.libs", "libscipy_openblas*")) + \
             glob.glob(os.path.join(here, ".dylibs", "libscipy_openblas*")):

@@ -143,7 +143,7 @@ def test_an_error_in_this_process_leaves_the_worker_ready(fault):
     for _ in range(2):
         with ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0)) as two:
             fault(two)
-            assert two.worker._pending == 0
+            assert not two.worker.dirty
             out = _run(two, 4)
             assert all(np.isfinite(list(o.values())).all() for o in out)
             runs.append((out, {k: v.tobytes() for k, v in two.arrays().items()}))

@@ -1,7 +1,9 @@
 """Faults of the approximators' worker process (formation_np.parallel) found by a hostile review:
 a dead worker under the CLI, the worker's BLAS threads, the worker's import path, failed
 starts, interrupts at the wrong moment, error paths that drift from one process, bad batches,
-the main process's death, a small /dev/shm."""
+the main process's death, a small /dev/shm; and by a second review: interrupts that do not
+break the blocking read (Jupyter), a second Ctrl-C, BLAS threads changed after the worker
+started, a forked child, a closed stdin, copies of the learner."""
 import gc
 import os
 import select
@@ -11,6 +13,11 @@ import subprocess
 import sys
 import textwrap
 import warnings
+import copy
+import pickle
+import threading
+import _thread
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -68,32 +75,43 @@ def test_a_worker_killed_during_cli_training_is_one_line_and_a_nonzero_exit(tmp_
 
 
 # ---- the same numbers ------------------------------------------------------------------------
-def test_with_two_blas_threads_two_processes_still_equal_one():
-    """The worker pins itself to one BLAS thread whatever this process uses; OpenBLAS's results
-    depend on the thread count, so with two threads here (a library user's default on a 2-core
-    machine, or ``--blas-threads 2``) processes=2 matched no one-process run."""
+BIG_O, BIG_S = 30, 256          # a size at which OpenBLAS's numbers depend on its thread count
+
+
+def _big_cfg():
+    return preset("unicycle").replace(hidden=(64, 64), batch_size=BIG_S)
+
+
+def _one_process_at(threads):
+    """Three one-process updates at the big size with ``threads`` BLAS threads: the losses, and
+    every array after them; skips if the thread count does not change the numbers here."""
     if runtime.get_threads() is None:
         pytest.skip("this numpy's BLAS is not OpenBLAS")
-    n, o, S = 4, 30, 256
-    cfg = preset("unicycle").replace(hidden=(64, 64), batch_size=S)
+    out = {}
+    for n in (1, 2):
+        runtime.set_threads(n)
+        ag = MADDPG(N, BIG_O, A, _big_cfg(), np.random.default_rng(0))
+        out[n] = (_run(ag, 3, np.random.default_rng(1), S=BIG_S, o=BIG_O),
+                  {k: v.copy() for k, v in ag.arrays().items()})
+    runtime.set_threads(1)
+    if out[1][0] == out[2][0]:
+        pytest.skip("this BLAS gives the same numbers on 1 and 2 threads here")
+    return out[threads]
 
-    def one_process(threads):
-        runtime.set_threads(threads)
-        ag = MADDPG(n, o, A, cfg, np.random.default_rng(0))
-        out = _run(ag, 3, np.random.default_rng(1), S=S, o=o)
-        return out, {k: v.copy() for k, v in ag.arrays().items()}
+
+def test_with_two_blas_threads_two_processes_still_equal_one():
+    """The worker pinned itself to one BLAS thread whatever this process used; OpenBLAS's
+    results depend on the thread count, so with two threads here (a library user's default on
+    a 2-core machine, or ``--blas-threads 2``) processes=2 matched no one-process run."""
+    ref_out, ref_arrays = _one_process_at(2)
     try:
-        ref1, ref2 = one_process(1), one_process(2)
-        if ref1[0] == ref2[0]:
-            pytest.skip("this BLAS gives the same numbers on 1 and 2 threads here")
         runtime.set_threads(2)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            two = ParallelMADDPG(n, o, A, cfg, np.random.default_rng(0))
+            two = ParallelMADDPG(N, BIG_O, A, _big_cfg(), np.random.default_rng(0))
         with two:
-            out = _run(two, 3, np.random.default_rng(1), S=S, o=o)
-            assert out == ref2[0]
-            for k, v in ref2[1].items():
+            assert _run(two, 3, np.random.default_rng(1), S=BIG_S, o=BIG_O) == ref_out
+            for k, v in ref_arrays.items():
                 np.testing.assert_array_equal(two.arrays()[k], v, err_msg=k)
     finally:
         runtime.set_threads(1)
@@ -293,3 +311,209 @@ def test_a_learning_rate_changed_on_the_optimiser_counts_in_the_worker_too():
             outs.append(out + _run(ag, 3, rng))
         assert outs[0] == outs[1]
         np.testing.assert_array_equal(one.approx.params, two.approx.params)
+
+
+# ---- found by the second review ----------------------------------------------------------
+class _Hung(Exception):
+    pass
+
+
+@contextmanager
+def _no_hang(seconds):
+    """A hang becomes a _Hung exception (SIGALRM interrupts the blocking read)."""
+    def alarm(*_):
+        raise _Hung(f"still blocked after {seconds} s")
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def _clean(worker, wait=1.0):
+    """No reply arrives once update() has returned (the worker is idle)."""
+    return not select.select([worker._in], [], [], wait)[0]
+
+
+posix_only = pytest.mark.skipif(not hasattr(signal, "setitimer"), reason="POSIX only")
+
+
+# ---- interrupts ------------------------------------------------------------------------------
+@posix_only
+def test_an_interrupt_that_does_not_break_the_read_does_not_hang(monkeypatch):
+    """In a Jupyter kernel about one interrupt in six of a loop of updates hung the kernel for
+    good in drain(): the KeyboardInterrupt is raised *after* os.read has consumed the reply
+    (the signal reached another thread, or _thread.interrupt_main, which never breaks a
+    blocking read), so _pending counts a reply that will never come."""
+    monkeypatch.setenv("FORMATION_NP_WORKER_DELAY", "0.3")
+    with ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0)) as two:
+        rng = np.random.default_rng(1)
+        timer = threading.Timer(0.1, _thread.interrupt_main)   # while update() waits for MEANS
+        try:
+            with _no_hang(4.0):
+                timer.start()
+                with pytest.raises(KeyboardInterrupt):
+                    two.update(_batch(rng))
+        except _Hung:
+            pytest.fail("update() hung in drain() after an interrupt")
+        finally:
+            timer.cancel()
+        with _no_hang(4.0):
+            two.update(_batch(rng))
+        assert _clean(two.worker)
+
+
+@posix_only
+def test_an_interrupt_before_the_go_message_is_written_does_not_hang():
+    """The other side of "owed before sent": a KeyboardInterrupt between counting the replies
+    and writing the message (e.g. at _send's first bytecode) left drain() waiting for replies
+    to a message the worker never got."""
+    with ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0)) as two:
+        w, calls = two.worker, []
+        send = w._send
+
+        def interrupted_before_write(*args):
+            calls.append(args)
+            w._send = send
+            raise KeyboardInterrupt
+        w._send = interrupted_before_write
+        rng = np.random.default_rng(1)
+        try:
+            with _no_hang(3.0):
+                with pytest.raises(KeyboardInterrupt):
+                    two.update(_batch(rng))
+        except _Hung:
+            pytest.fail("update() hung in drain() waiting for replies to a message never sent")
+        assert calls, "ApproxWorker._send no longer sends the go message: adapt this test"
+        with _no_hang(3.0):
+            two.update(_batch(rng))
+        assert _clean(w)
+
+
+@posix_only
+def test_a_second_ctrl_c_during_drain_leaves_no_stale_reply(monkeypatch):
+    """Ctrl-C twice (the second while drain() collects the first's replies): the replies still
+    owed stayed in the pipe, the next update took them as its own and returned while the
+    worker was still computing, and from then on the two processes raced silently."""
+    monkeypatch.setenv("FORMATION_NP_WORKER_DELAY", "0.3")
+    main = threading.main_thread().ident
+    with ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0)) as two:
+        rng = np.random.default_rng(1)
+        timers = [threading.Timer(t, signal.pthread_kill, (main, signal.SIGINT)) for t in (0.1, 0.2)]
+        with _no_hang(5.0):
+            for t in timers:
+                t.start()
+            try:
+                with pytest.raises(KeyboardInterrupt):
+                    two.update(_batch(rng))
+            finally:
+                for t in timers:
+                    t.join()
+            two.update(_batch(rng))
+        assert _clean(two.worker), "a reply arrived after update() returned: replies out of step"
+
+
+# ---- the same numbers ------------------------------------------------------------------------
+def test_blas_threads_changed_after_the_worker_started_still_equal_one_process():
+    """The worker took this process's BLAS thread count once, at its start; a set_threads()
+    later (chapter 11 does it between updates) made processes=2 match no one-process run."""
+    ref_out, _ = _one_process_at(2)
+    try:
+        with ParallelMADDPG(N, BIG_O, A, _big_cfg(), np.random.default_rng(0)) as two:
+            runtime.set_threads(2)
+            assert _run(two, 3, np.random.default_rng(1), S=BIG_S, o=BIG_O) == ref_out
+    finally:
+        runtime.set_threads(1)
+
+
+# ---- processes and descriptors ---------------------------------------------------------------
+def _script(code, shell_redirect=""):
+    script = f'cd {ROOT} && exec {sys.executable} -c "$0" {shell_redirect}'
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    env.pop("FORMATION_NP_WORKER_DELAY", None)
+    return subprocess.run(["sh", "-c", script, textwrap.dedent(code)], capture_output=True,
+                          text=True, timeout=60, env=env)
+
+
+_SETUP = """
+    import os, sys, warnings, numpy as np
+    from formation_np.config import preset
+    from formation_np.parallel import ParallelMADDPG
+    from formation_np.replay import Batch
+    r = np.random.default_rng(1)
+    b = Batch(r.standard_normal((32, 4, 6)), r.uniform(-1, 1, (32, 4, 2)), r.standard_normal((32, 4)),
+              r.standard_normal((32, 4, 6)), np.zeros((32, 4)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ag = ParallelMADDPG(4, 6, 2, preset('smoke').replace(hidden=(8, 8)), np.random.default_rng(0))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_that_exits_does_not_stop_the_parents_worker():
+    """The child of an os.fork() inherits the worker's finalizer: its normal exit (atexit)
+    sent QUIT down the parent's pipe, and the parent's next update was a WorkerError."""
+    r = _script(_SETUP + """
+    ag.update(b)
+    pid = os.fork()
+    if pid == 0:
+        sys.exit(0)
+    os.waitpid(pid, 0)
+    ag.update(b)
+    print("ok", ag.worker._proc.poll() is None)
+    """)
+    assert r.returncode == 0 and r.stdout.split() == ["ok", "True"], r.stderr[-800:]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="POSIX shell redirections")
+def test_a_closed_stdin_still_starts_the_worker():
+    """Started with fd 0 closed (``<&-``, some service managers), the shared block's file got
+    descriptor 0, which Popen's stdin pipe replaced in the worker: a PermissionError traceback
+    from the worker, and training silently in one process."""
+    r = _script(_SETUP + """
+    print(ag.worker is not None, [str(w.message) for w in caught])
+    ag.close()
+    """, shell_redirect="<&-")
+    assert r.returncode == 0, r.stderr[-800:]
+    assert r.stdout.startswith("True"), r.stdout + r.stderr[-800:]
+    assert "Traceback" not in r.stderr, r.stderr[-800:]
+
+
+# ---- copies ----------------------------------------------------------------------------------
+_COPIES = {"deepcopy": copy.deepcopy, "pickle": lambda x: pickle.loads(pickle.dumps(x))}
+
+
+@pytest.mark.parametrize("how", sorted(_COPIES))
+def test_a_copy_of_the_learner_train_returns_learns_like_the_original(how):
+    """train() returns its ParallelMADDPG closed; a deep copy (or a pickled one) of it had
+    weight views (MLP.layers) and gradient views (MLP.dlayers) that no longer aliased its
+    params and grads: the copy's updates read stale weights and stepped on zero gradients."""
+    one = MADDPG(N, O, A, _cfg(), np.random.default_rng(0))
+    two = ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0))
+    two.close()
+    dup = _COPIES[how](two)
+    assert not np.shares_memory(dup.approx.params, two.approx.params)
+    assert _run(dup, 3, np.random.default_rng(1)) == _run(one, 3, np.random.default_rng(1))
+    np.testing.assert_array_equal(dup.actors.params, one.actors.params)
+
+
+@pytest.mark.parametrize("how", sorted(_COPIES))
+def test_a_copy_of_a_live_parallel_learner_is_a_clear_error_or_an_independent_learner(how):
+    """With its worker live: a TypeError that says what to do, or a learner of its own (no
+    memory shared with the original) that learns as one process does; not 'cannot pickle
+    '_thread.lock' object'."""
+    one = MADDPG(N, O, A, _cfg(), np.random.default_rng(0))
+    with ParallelMADDPG(N, O, A, _cfg(), np.random.default_rng(0)) as live:
+        try:
+            dup = _COPIES[how](live)
+        except TypeError as e:
+            assert "ParallelMADDPG" in str(e) or "worker" in str(e), str(e)
+            return
+        assert not np.shares_memory(dup.approx.params, live.approx.params)
+        try:
+            assert _run(dup, 3, np.random.default_rng(1)) == _run(one, 3, np.random.default_rng(1))
+        finally:
+            if getattr(dup, "worker", None) is not None:
+                dup.close()
