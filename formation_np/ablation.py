@@ -13,7 +13,10 @@ and writes a JSON summary that also gives, per run, the share of the critic targ
 bootstrapped (:func:`bootstrap_share`): at the paper's gamma = 0.001 it is about 0.1 %, so an
 ablation there (``--preset point --transitions 300000``, kept in
 ``figures/ablation_gamma0.001.json``) cannot show what estimation buys. Runs already finished in
-``--out`` are reused.
+``--out`` are reused. The figure and the JSON go to ``figures/ablation.{png,json}`` for the
+documented run (the defaults of ``--preset``, ``--seeds`` and ``--transitions``) and into
+``--out`` for any other, so that a trial never replaces the shipped results (``--figure`` and
+``--json`` choose otherwise).
 """
 from __future__ import annotations
 
@@ -183,9 +186,16 @@ def main(argv=None) -> int:
     ap.add_argument("--transitions", type=cli.positive_int, default=1_200_000)
     ap.add_argument("--jobs", type=cli.positive_int, default=2, help="trainings at once (>= 1)")
     ap.add_argument("--out", default="runs/ablation")
-    ap.add_argument("--figure", default="figures/ablation.png")
-    ap.add_argument("--json", default="figures/ablation.json")
+    ap.add_argument("--figure", default=None,
+                    help="default: figures/ablation.png for the documented run, else in --out")
+    ap.add_argument("--json", default=None,
+                    help="default: figures/ablation.json for the documented run, else in --out")
     args = ap.parse_args(argv)
+    documented = all(getattr(args, k) == ap.get_default(k) for k in ("preset", "seeds", "transitions"))
+    for key, ext in (("figure", "png"), ("json", "json")):
+        if getattr(args, key) is None:
+            setattr(args, key, f"figures/ablation.{ext}" if documented
+                    else str(Path(args.out) / f"ablation.{ext}"))
     if args.seeds > 100:
         raise ValueError(f"--seeds must be at most 100, got {args.seeds}")
     cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)

@@ -205,3 +205,13 @@ def test_train_throughput_splits_the_loop_and_puts_the_methods_back():
     # shares carry that difference's noise: a few per cent on a short run
     assert r["update_share"] + r["env_share"] < 1.05
     assert [MADDPG.update, ParallelMADDPG.update, FormationEnv.step, FormationEnv.reset] == before
+
+
+def test_a_trial_ablation_writes_its_figure_into_its_own_folder(tmp_path):
+    """Not the documented run (another preset, seeds, budget): the figure and the JSON go into
+    --out, not over figures/ablation.{png,json} (run from tmp_path, where figures/ would appear)."""
+    p = run("formation_np.ablation", "--preset", "smoke", "--seeds", "1", "--transitions", "600",
+            "--out", "runs", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert (tmp_path / "runs" / "ablation.json").is_file() and (tmp_path / "runs" / "ablation.png").is_file()
+    assert not (tmp_path / "figures").exists()
