@@ -55,6 +55,7 @@ import json
 import math
 import mmap
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -65,11 +66,12 @@ import weakref
 
 import numpy as np
 
+from formation_np.checkpoint import config_from_json, config_to_json
 from formation_np.config import TrainConfig
 from formation_np.maddpg import MADDPG
 from formation_np.nn import MLP
 from formation_np.optim import soft_update
-from formation_np.runtime import get_threads
+from formation_np.runtime import get_threads, keep_freed_memory, set_threads
 
 try:
     import fcntl                        # POSIX; elsewhere the worker cannot start anyway
@@ -182,7 +184,7 @@ class ApproxWorker:
         self._go = self._tag = 0                 # the last go's number, the last SYNC's tag
         self.dirty = False                       # a go whose replies may still be in the pipe
         spec = {"fd": block_fd, "size": size, "n_agents": agent.N, "obs_dim": agent.O,
-                "act_dim": agent.A, "config": _config_json(agent.config),
+                "act_dim": agent.A, "config": config_to_json(agent.config),
                 "blas_threads": get_threads()}
         reply_r, reply_w = os.pipe()
         # descriptors 0-2 become the worker's stdio: with one of ours closed (a script run as
@@ -313,11 +315,6 @@ def _shutdown(proc, fd, owner: int) -> None:
         pass
 
 
-def _config_json(cfg: TrainConfig) -> str:
-    from formation_np.checkpoint import config_to_json
-    return config_to_json(cfg)
-
-
 class ParallelMADDPG(MADDPG):
     """:class:`MADDPG` whose approximators learn in a worker process, on the other core.
 
@@ -418,12 +415,10 @@ class ParallelMADDPG(MADDPG):
 def serve(reply_fd: int) -> int:
     """The worker's loop (``python -m formation_np.parallel FD``): commands on stdin, replies on
     ``FD``. Ends at QUIT or when the main process goes (its stdin closes)."""
-    import signal
     # a Ctrl-C or SIGTERM is the main process's to handle (it saves and stops); the worker
     # ends when the main process closes its end of the pipe
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
-    from formation_np.runtime import keep_freed_memory, set_threads
     keep_freed_memory()          # as the CLIs do: freed activations are reused, not re-faulted
     fin = sys.stdin.buffer.raw.fileno() if hasattr(sys.stdin.buffer, "raw") else 0
     line = b""
@@ -433,7 +428,6 @@ def serve(reply_fd: int) -> int:
             return 0
         line += part
     spec = json.loads(line)
-    from formation_np.checkpoint import config_from_json
     cfg = config_from_json(spec["config"])
     N, O, A = spec["n_agents"], spec["obs_dim"], spec["act_dim"]
     blas = spec.get("blas_threads")
