@@ -124,6 +124,10 @@ MUTATIONS = [
                "loop.last = {} if buf.sample(cfg.batch_size, rng) else {}"),
               ("last = agent.update(buf.sample(cfg.batch_size, rng))",
                "last = {} if buf.sample(cfg.batch_size, rng) else {}")]),
+    # ---- issue 24: the world's breaks (env, rewards, consensus, restarts) ----
+    # (end of the world's block)
+    # ---- issue 24: the learner's breaks (deployment, schedule, plain reference, reports) ----
+    # (end of the learner's block)
 ]
 
 
