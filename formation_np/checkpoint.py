@@ -16,7 +16,8 @@ Reading refuses, with a ValueError that says which: a file that is not a zip or 
 a wrong ``format_version``; unreadable or mistyped configuration or metadata; an array of the
 wrong dtype (only float32 / float64 weights; integer counters), of the wrong shape for the
 configuration (checked in the member's header *before* its data is read), declaring more bytes
-than it should (a "zip bomb"), or holding NaN or inf. Only the expected members are read:
+than it should (a "zip bomb"), holding NaN or inf, or actor weights beyond
+:data:`MAX_WEIGHT`. Only the expected members are read:
 anything else in the archive is ignored without being decompressed.
 """
 from __future__ import annotations
@@ -43,6 +44,12 @@ MAX_META_BYTES = 1 << 20
 MAX_TOTAL_BYTES = 16 << 30
 #: a member above BOMB_BYTES that inflates more than BOMB_RATIO times is refused as a zip bomb
 BOMB_BYTES, BOMB_RATIO = 64 << 20, 100
+#: largest magnitude of an actor's weight (live or target) read from a checkpoint. Trained
+#: actors here stay below ~10 (tanh outputs, clipped gradients, small steps); below this bound a
+#: three-layer network on observations of a few hundred metres cannot overflow float32 (~3e38),
+#: so a crafted file cannot make a rollout print overflow warnings and act with NaN. (Critics and
+#: approximators are not bounded: they act only in training, whose non-finite-loss check stops.)
+MAX_WEIGHT = 1e6
 NETWORKS = ("actors", "critics", "approx")
 _LEARNER_KINDS = {"params": "f", "target": "f", "adam.M": "f", "adam.V": "f", "adam.t": "i"}
 #: the arrays of format 1 whose names changed, and their names now
@@ -277,6 +284,10 @@ def _load(z: zipfile.ZipFile, path: Path, extra: dict):
         a = _read(z, info)
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ValueError(f"checkpoint {path}: array {name!r} contains NaN or inf")
+        if name in ("actors.params", "actors.target") and a.size and np.abs(a).max() > MAX_WEIGHT:
+            raise ValueError(f"checkpoint {path}: array {name!r} holds a weight of magnitude "
+                             f"{float(np.abs(a).max()):.3g}, beyond {MAX_WEIGHT:.0e}: trained "
+                             "weights stay far below (a damaged or crafted file)")
         if a.dtype.kind in "iu" and a.size and a.min() < 0:
             raise ValueError(f"checkpoint {path}: array {name!r} holds a negative count")
         data[name] = a

@@ -198,3 +198,30 @@ def test_a_garbage_npy_header_names_the_file_and_the_member(tmp_path):
             ck.load(bad)
         msg = str(e.value)
         assert str(bad) in msg and "actors.params" in msg and len(msg.splitlines()) == 1, msg
+
+
+@pytest.mark.parametrize("member", ["actors.params", "actors.target"])
+@pytest.mark.parametrize("scale", [1e7, 1e30, -3e38])
+def test_huge_finite_weights_are_refused_naming_the_member(tmp_path, good, member, scale):
+    a = np.load(good)[member]
+    big = a.copy()
+    big.flat[5] = scale
+    path = rewrite(good, tmp_path / "x.npz", change={member: big})
+    with pytest.raises(ValueError, match=f"{member}.*magnitude"):
+        checkpoint.load(path)
+
+
+def test_weights_at_the_bound_load_and_act_without_overflow(tmp_path, good, agent):
+    """Every weight at +-MAX_WEIGHT: the file loads, and the actors' forward pass on observations
+    of a few hundred metres stays finite with no warning (warnings are errors here)."""
+    rng = np.random.default_rng(1)
+    a = np.load(good)["actors.params"]
+    edge = checkpoint.MAX_WEIGHT * np.where(rng.random(a.shape) < 0.5, -1.0, 1.0).astype(a.dtype)
+    arrays, _, _ = checkpoint.load(rewrite(good, tmp_path / "x.npz", change={"actors.params": edge}))
+    agent.load_arrays(arrays)
+    obs = rng.uniform(-300.0, 300.0, (2, N, O)).astype(a.dtype)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        act = agent.act(obs, 0.0, rng)
+    assert np.all(np.isfinite(act))
