@@ -46,14 +46,18 @@ class Rollout:
 
 
 def rollout(policy, scenario: Scenario, config: EnvConfig, steps: int, starts=None,
-            headings=None) -> Rollout:
+            headings=None, references=None) -> Rollout:
     """Run ``policy(obs (B, N, O)) -> actions (B, N, 2)`` from ``starts`` (B, N, 2) (default: the
-    scenario's start) with ``headings`` (B, N) (default: the scenario's) for ``steps`` steps."""
+    scenario's start) with ``headings`` (B, N) (default: the scenario's) for ``steps`` steps,
+    each rollout around its own reference [x_c, y_c, theta_c] at t = 0 if ``references`` (B, 3)
+    is given (default: the scenario's)."""
     starts = scenario.initial_positions[None] if starts is None else np.asarray(starts, float)
     B = starts.shape[0]
     headings = (np.broadcast_to(scenario.initial_headings, (B, scenario.n_agents))
                 if headings is None else np.asarray(headings, float))
     env = FormationEnv(scenario, config.replace(episode_steps=max(int(steps), 1)), B)
+    if references is not None:
+        env.set_task(np.arange(B), reference=references)
     env.set_state(np.arange(B), starts, headings)
     rec = {k: [] for k in ("p", "theta", "vel", "desired", "action", "reward", "collided")}
 
@@ -200,13 +204,8 @@ def evaluate_hard(policy, scenario: Scenario, config: EnvConfig, steps: int, see
     from formation_np.hard_starts import hard_suite
     fams, all_ro = {}, []
     for fam in hard_suite(scenario, k, seed):
-        parts = []
-        refs, inverse = np.unique(fam.references, axis=0, return_inverse=True)
-        for j, ref in enumerate(refs):                     # one rollout per distinct reference
-            sel = np.flatnonzero(inverse.reshape(-1) == j)
-            parts.append(rollout(policy, scenario.with_reference(ref), config, steps,
-                                 fam.starts[sel], fam.headings[sel]))
-        ro = concat_rollouts(parts)
+        # one batch of k rollouts, each around its own reference
+        ro = rollout(policy, scenario, config, steps, fam.starts, fam.headings, fam.references)
         fams[fam.name] = metrics(ro)
         all_ro.append(ro)
     out = {"families": fams, **metrics(concat_rollouts(all_ro))}

@@ -91,3 +91,43 @@ def test_evaluate_formation_gives_random_starts_of_another_shape(capsys):
     assert json.loads(capsys.readouterr().out)["episodes"] == 3
     assert ev.main(["--formation", v5]) == 2                      # only with random or hard
     assert "--formation" in capsys.readouterr().err
+
+
+def test_rollouts_each_around_its_own_reference_equal_one_rollout_per_reference():
+    """rollout(..., references) runs every start around its own reference in one batch; it gives
+    what one rollout per reference gives (float64 PD: equal to round-off)."""
+    from formation_np.baselines import pd_potential
+    from formation_np.config import EnvConfig
+    from formation_np.scenario import paper_scenario
+    sc = paper_scenario()
+    cfg = EnvConfig(action="acceleration", observation="neighbours")
+    rng = np.random.default_rng(3)
+    starts, headings = ev.random_starts(rng, 3, sc, cfg)
+    refs = np.array([[0.0, 0.0, 0.0], [4.0, -2.0, 0.7], [-3.0, 5.0, -2.0]])
+    together = ev.rollout(pd_potential(cfg), sc, cfg, 30, starts, headings, refs)
+    for b in range(3):
+        alone = ev.rollout(pd_potential(cfg), sc.with_reference(refs[b]), cfg, 30,
+                           starts[b:b + 1], headings[b:b + 1])
+        np.testing.assert_allclose(together.p[:, b], alone.p[:, 0], atol=1e-9)
+        np.testing.assert_allclose(together.desired[:, b], alone.desired[:, 0], atol=1e-9)
+    assert np.abs(together.desired[-1, 1] - together.desired[-1, 0]).max() > 1.0   # they differ
+
+
+def test_the_hard_suite_runs_one_batch_a_family(monkeypatch):
+    """The work bound counts 6 x k rollouts in batches: the suite must run them so (it ran the
+    families with a reference per start one rollout at a time: --episodes 1000 took ~10x the
+    time of 6000 random starts)."""
+    calls = []
+    real = ev.rollout
+
+    def spy(policy, scenario, config, steps, starts=None, *args, **kw):
+        calls.append(len(starts))
+        return real(policy, scenario, config, steps, starts, *args, **kw)
+
+    from formation_np.baselines import orca
+    from formation_np.config import EnvConfig
+    from formation_np.scenario import paper_scenario
+    monkeypatch.setattr(ev, "rollout", spy)
+    cfg = EnvConfig(action="acceleration", observation="neighbours")
+    out = ev.evaluate_hard(orca(cfg), paper_scenario(), cfg, 3, seed=0, k=5)
+    assert calls == [5] * len(FAMILIES) and out["episodes"] == 5 * len(FAMILIES)
