@@ -127,6 +127,17 @@ MUTATIONS = [
     # ---- issue 24: the world's breaks (env, rewards, consensus, restarts) ----
     # (end of the world's block)
     # ---- issue 24: the learner's breaks (deployment, schedule, plain reference, reports) ----
+    Mutation("deploy_live_actors", "the live actors deployed when the config asks for the target actors", M,
+             [('net = self.targets["actors"] if self.config.deploy_target_actor else self.actors',
+               "net = self.actors")]),
+    Mutation("export_live_actors", "export_policy ships the live actors when the config asks for the "
+             "target actors", "formation_np/checkpoint.py",
+             [('key = "actors.target" if config.deploy_target_actor else "actors.params"',
+               'key = "actors.params"')]),
+    Mutation("load_policy_live_actors", "a checkpoint's policy loaded (evaluate) with its live actors as the "
+             "deployed ones", M,
+             [('(f"{name}.target", self.targets[name].params)):',
+               '(f"{name}.params" if policy_only else f"{name}.target", self.targets[name].params)):')]),
     # (end of the learner's block)
 ]
 

@@ -198,3 +198,38 @@ def test_a_garbage_npy_header_names_the_file_and_the_member(tmp_path):
             ck.load(bad)
         msg = str(e.value)
         assert str(bad) in msg and "actors.params" in msg and len(msg.splitlines()) == 1, msg
+
+
+def _actor_actions(stack, obs):
+    """tanh(mu_i(o_i)) of every agent's network in the stacked actors ``stack``, computed with
+    the plain reference one network at a time: obs (B, N, O) -> (B, N, A)."""
+    from formation_np import plain
+    return np.stack([np.tanh(plain.forward(plain.from_stack(stack, i), obs[:, i])[0])
+                     for i in range(obs.shape[1])], axis=1)
+
+
+@pytest.mark.breaks
+@pytest.mark.parametrize("deploy_target", [True, False])
+def test_the_deployed_policy_is_the_one_the_config_names(tmp_path, deploy_target):
+    """TrainConfig.deploy_target_actor: the policy a learner deploys (``MADDPG.policy``, what
+    training evaluates and keeps as best.npz), the one a saved checkpoint loads as
+    (``evaluate.load_policy``) and the one ``export_policy`` ships are the target actors mu'_i
+    when it is True and the live actors mu_i when it is False. Catches: the live actors deployed
+    (or exported) when the config asks for the target ones."""
+    from formation_np.evaluate import load_policy
+    cfg = CFG.replace(dtype="float64", deploy_target_actor=deploy_target)
+    rng = np.random.default_rng(5)
+    ag = MADDPG(N, O, 2, cfg, rng)
+    for net in (ag.actors, ag.targets["actors"]):                  # live and target well apart
+        net.params[:] = rng.uniform(-0.8, 0.8, net.params.shape)
+    obs = rng.standard_normal((6, N, O))
+    live, target = _actor_actions(ag.actors, obs), _actor_actions(ag.targets["actors"], obs)
+    assert np.abs(live - target).max() > 0.1                        # the two policies differ
+    want = target if deploy_target else live
+    np.testing.assert_allclose(ag.policy(obs), want, rtol=0, atol=1e-12)
+    meta = {"n_agents": N, "obs_dim": O}
+    full = checkpoint.save(tmp_path / "best.npz", ag.arrays(), cfg, meta)
+    shipped = checkpoint.export_policy(full, tmp_path / "policy.npz")
+    for path in (full, shipped):
+        policy, _, _ = load_policy(path)
+        np.testing.assert_allclose(policy(obs), want, rtol=0, atol=1e-6, err_msg=str(path.name))
