@@ -138,6 +138,13 @@ MUTATIONS = [
              "deployed ones", M,
              [('(f"{name}.target", self.targets[name].params)):',
                '(f"{name}.params" if policy_only else f"{name}.target", self.targets[name].params)):')]),
+    Mutation("first_update_late", "the first update one vector step late (train loop)", T,
+             [("learning = len(buf) >= max(cfg.warmup, cfg.batch_size)",
+               "learning = len(buf) - env.B >= max(cfg.warmup, cfg.batch_size)")]),
+    Mutation("shared_first_update_late", "the first update one vector step late (shared learner's loop)",
+             "formation_np/train_shared.py",
+             [("if len(buf) >= max(cfg.warmup, cfg.batch_size):",
+               "if len(buf) - world.R >= max(cfg.warmup, cfg.batch_size):")]),
     # (end of the learner's block)
 ]
 

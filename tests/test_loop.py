@@ -192,3 +192,64 @@ def test_train_stores_clipped_actions(recorded_training):
     assert np.abs(acts).max() <= 1.0
     assert np.abs(acts[:warm]).max() > 0.9 and np.mean(np.abs(acts[:warm]) == 1.0) == 0.0
     assert np.mean(np.abs(acts[warm:]) == 1.0) > 0.3
+
+
+# ---- when the loop starts to learn ------------------------------------------------------------
+class _CountingLearner:
+    """A duck-typed learner (loop.py's act and update): zero actions, and a count of the
+    updates and of the acting calls of each vector step."""
+
+    def __init__(self, act_dim):
+        self.act_dim, self.updates, self.acts, self.batch_sizes = act_dim, 0, 0, set()
+
+    def act(self, obs, noise, rng):
+        self.acts += 1
+        return np.zeros(obs.shape[:2] + (self.act_dim,))
+
+    def update(self, batch):
+        self.updates += 1
+        self.batch_sizes.add(batch.obs.shape[0])
+        return {}
+
+
+@pytest.mark.breaks
+@pytest.mark.parametrize("warmup, batch_size", [(48, 16), (44, 16), (0, 20), (16, 40)])
+def test_the_first_update_is_in_the_first_step_that_starts_with_the_warm_up_stored(warmup, batch_size):
+    """loop.vector_step's rule: a vector step takes its ``updates_per_step`` updates iff the
+    replay held at least max(warmup, batch_size) transitions when the step began, so in a fresh
+    run (B environments) the first update is in vector step ceil(max(warmup, batch_size) / B) + 1
+    (with warmup >= batch_size: the first step that acts with the learner). Catches: the first
+    update a vector step late (or early)."""
+    cfg = preset("smoke").replace(warmup=warmup, batch_size=batch_size, n_envs=8, updates_per_step=3)
+    rng = np.random.default_rng(0)
+    env = FormationEnv(paper_scenario(), cfg.env, cfg.n_envs)
+    buf = ReplayBuffer(cfg.buffer_size, env.N, env.obs_dim, env.act_dim, np.dtype(cfg.dtype))
+    learner, loop = _CountingLearner(env.act_dim), LoopState.start(env, rng)
+    threshold = max(warmup, batch_size)
+    first = -(-threshold // env.B) + 1                                # 1-based vector step
+    for k in range(1, first + 3):
+        held, before, acts = len(buf), learner.updates, learner.acts
+        vector_step(learner, env, buf, rng, cfg, loop)
+        assert learner.updates - before == (cfg.updates_per_step if k >= first else 0), (k, held)
+        assert (held >= threshold) == (k >= first)
+        assert learner.acts - acts == (1 if (k - 1) * env.B >= warmup else 0)   # warm-up: uniform
+    assert learner.batch_sizes == {batch_size}
+
+
+@pytest.mark.breaks
+def test_after_a_resume_without_the_replay_updates_wait_for_the_refill():
+    """A resumed loop past its warm-up with an empty replay (a checkpoint saved without it) acts
+    with the learner at once and updates from the first step that starts with max(warmup,
+    batch_size) transitions stored."""
+    cfg = preset("smoke").replace(warmup=24, batch_size=16, n_envs=8, updates_per_step=2)
+    rng = np.random.default_rng(1)
+    env = FormationEnv(paper_scenario(), cfg.env, cfg.n_envs)
+    buf = ReplayBuffer(cfg.buffer_size, env.N, env.obs_dim, env.act_dim, np.dtype(cfg.dtype))
+    learner, loop = _CountingLearner(env.act_dim), LoopState.start(env, rng)
+    loop.transitions = 1_000
+    counts = []
+    for _ in range(5):
+        before = learner.updates
+        vector_step(learner, env, buf, rng, cfg, loop)
+        counts.append(learner.updates - before)
+    assert learner.acts == 5 and counts == [0, 0, 0, 2, 2]          # 0, 8, 16 stored: wait; 24: go

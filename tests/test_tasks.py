@@ -113,3 +113,80 @@ def test_train_cli_refuses_resume_and_scenario_for_the_shared_learner(tmp_path, 
         rc = train_mod.main(["--preset", "general", "--out", str(tmp_path / "x"), *extra])
         assert rc == 2
         assert "shared learner" in capsys.readouterr().err
+
+
+# ---- the shared learner's loop: when it starts to learn, its learning-rate schedule ---------
+@pytest.fixture(scope="module")
+def recorded_shared_training():
+    """A 120-robot-transition train_shared run (2 environments of 3 robots: R = 6 a vector step,
+    warm-up 30, lr_end 0.1) that records, for every vector step, the replay's length when the
+    step begins, and for every update the replay's length and the three optimisers' rates."""
+    from formation_np.replay import NeighbourhoodReplay
+    from formation_np.shared import SharedMADDPG
+    mp = pytest.MonkeyPatch()
+    steps, updates, bufs = [], [], []
+    world_step, buf_init, update = TaskWorld.step, NeighbourhoodReplay.__init__, SharedMADDPG.update
+
+    def init(self, *a, **kw):
+        bufs.append(self)
+        buf_init(self, *a, **kw)
+
+    def step(self, actions, rng):
+        steps.append((len(bufs[0]), self.R))
+        return world_step(self, actions, rng)
+
+    def spy(self, batch):
+        updates.append((len(steps), len(bufs[0]), {k: o.lr for k, o in self.opts.items()}))
+        return update(self, batch)
+
+    mp.setattr(NeighbourhoodReplay, "__init__", init)
+    mp.setattr(TaskWorld, "step", step)
+    mp.setattr(SharedMADDPG, "update", spy)
+    cfg = preset("general").replace(
+        total_transitions=120, warmup=30, batch_size=16, n_envs=2, updates_per_step=2, hidden=(8, 8),
+        eval_every=10**6, eval_random_starts=1, buffer_size=10_000, lr_end=0.1,
+        actor_lr=1e-3, critic_lr=2e-3, approx_lr=3e-3, tasks={"n_min": 3, "n_max": 3})
+    try:
+        res = train_shared(cfg, seed=0, progress=lambda s: None)
+    finally:
+        mp.undo()
+    return cfg, res, steps, updates, len(bufs[0])
+
+
+@pytest.mark.breaks
+def test_shared_training_updates_from_the_step_that_completes_the_warm_up(recorded_shared_training):
+    """train_shared's rule: the ``updates_per_step`` updates of a vector step follow its store,
+    and happen iff the replay then holds at least max(warmup, batch_size) robot-transitions;
+    the first update is in the vector step whose transitions complete the warm-up (here step 5:
+    5 x 6 = 30). Catches: the first update a vector step late (or early)."""
+    cfg, res, steps, updates, final = recorded_shared_training
+    assert {R for _, R in steps} == {6} and len(steps) == cfg.total_transitions // 6
+    after = [held for held, _ in steps[1:]] + [final]                # the replay after each step
+    assert after == [6 * k for k in range(1, len(steps) + 1)]
+    threshold = max(cfg.warmup, cfg.batch_size)
+    per_step = [sum(1 for k, *_ in updates if k == s) for s in range(1, len(steps) + 1)]
+    assert per_step == [cfg.updates_per_step if n >= threshold else 0 for n in after]
+    assert per_step.index(cfg.updates_per_step) + 1 == 5
+    assert res.agent.updates == len(updates)
+
+
+@pytest.mark.breaks
+def test_shared_training_learning_rates_decay_linearly_to_lr_end(recorded_shared_training):
+    """TrainConfig.lr_end: each update's learning rates are the configured ones times
+    1 - (1 - lr_end) min(1, transitions / total_transitions), transitions counted when the
+    update is taken: they fall monotonically and reach lr_end x the rates at the budget's last
+    step. Catches: the schedule running backwards (rising to the full rates), stopping short,
+    or one network's rate left undecayed."""
+    cfg, res, steps, updates, final = recorded_shared_training
+    base = {"actors": cfg.actor_lr, "critics": cfg.critic_lr, "approx": cfg.approx_lr}
+    for _, held, lrs in updates:
+        frac = 1.0 - (1.0 - cfg.lr_end) * min(1.0, held / cfg.total_transitions)
+        for name, lr in base.items():
+            assert lrs[name] == pytest.approx(lr * frac, rel=1e-12), (held, name)
+    first, last = updates[0][2], updates[-1][2]
+    assert updates[-1][1] == cfg.total_transitions
+    for name, lr in base.items():
+        assert last[name] == pytest.approx(cfg.lr_end * lr, rel=1e-12)
+        assert first[name] > last[name]
+        rates = [u[2][name] for u in updates]
+        assert all(b <= a for a, b in zip(rates, rates[1:]))
