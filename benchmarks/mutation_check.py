@@ -145,6 +145,14 @@ MUTATIONS = [
              "formation_np/train_shared.py",
              [("if len(buf) >= max(cfg.warmup, cfg.batch_size):",
                "if len(buf) - world.R >= max(cfg.warmup, cfg.batch_size):")]),
+    Mutation("noise_schedule_backwards", "the exploration noise schedule running backwards (noise_end "
+             "to noise_start)", "formation_np/config.py",
+             [("return self.noise_start + frac * (self.noise_end - self.noise_start)",
+               "return self.noise_end + frac * (self.noise_start - self.noise_end)")]),
+    Mutation("lr_schedule_backwards", "the shared learner's learning-rate decay running backwards (lr_end "
+             "up to the full rates)", "formation_np/train_shared.py",
+             [("frac = 1.0 - (1.0 - cfg.lr_end) * min(1.0, transitions / cfg.total_transitions)",
+               "frac = cfg.lr_end + (1.0 - cfg.lr_end) * min(1.0, transitions / cfg.total_transitions)")]),
     # (end of the learner's block)
 ]
 

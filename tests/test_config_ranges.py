@@ -73,3 +73,22 @@ def test_the_train_cli_refuses_them_before_any_step_in_one_line(tmp_path, capsys
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert rc == 2 and len(lines) == 1 and item.split("=")[0].split(".")[-1] in lines[0], err
     assert not (tmp_path / "r" / "episodes.csv").exists(), "trained before refusing"
+
+
+@pytest.mark.breaks
+@pytest.mark.parametrize("start, end, decay", [(0.5, 0.05, 300_000), (0.3, 0.1, 1_000), (0.1, 0.4, 10)])
+def test_exploration_noise_decays_linearly_from_noise_start_to_noise_end(start, end, decay):
+    """TrainConfig.noise(t): noise_start at t = 0, then linear, noise_end at t = noise_decay and
+    after it: sigma(t) = start + min(1, t / decay) (end - start), monotone between the two.
+    Catches: the schedule running backwards (from noise_end to noise_start), or not held at
+    noise_end after the decay."""
+    import numpy as np
+    cfg = TrainConfig(noise_start=start, noise_end=end, noise_decay=decay)
+    assert cfg.noise(0) == pytest.approx(start, abs=1e-15)
+    assert cfg.noise(decay) == pytest.approx(end, abs=1e-15)
+    assert cfg.noise(3 * decay) == pytest.approx(end, abs=1e-15)
+    assert cfg.noise(decay // 2) == pytest.approx(start + (decay // 2) / decay * (end - start), rel=1e-12)
+    ts = np.linspace(0, 2 * decay, 41).astype(int)
+    sig = np.array([cfg.noise(int(t)) for t in ts])
+    steps = np.diff(sig) * np.sign(end - start)                    # >= 0 along the way to end
+    assert np.all(steps >= -1e-15) and sig[0] == pytest.approx(start) and sig[-1] == pytest.approx(end)
