@@ -153,6 +153,15 @@ MUTATIONS = [
              "up to the full rates)", "formation_np/train_shared.py",
              [("frac = 1.0 - (1.0 - cfg.lr_end) * min(1.0, transitions / cfg.total_transitions)",
                "frac = cfg.lr_end + (1.0 - cfg.lr_end) * min(1.0, transitions / cfg.total_transitions)")]),
+    Mutation("plain_clamp_passes_gradient", "the plain reference's log-std clamp passing gradient outside "
+             "its range", "formation_np/plain.py",
+             [("dls = -(z * z - 1.0 + lam) / S * (raw == log_std)", "dls = -(z * z - 1.0 + lam) / S * 1.0")]),
+    Mutation("plain_shared_clamp_passes_gradient", "the shared plain reference's log-std clamp passing "
+             "gradient outside its range", "formation_np/plain_shared.py",
+             [("dls = -(z * z - 1.0 + lam) * w / n * (raw == log_std)", "dls = -(z * z - 1.0 + lam) * w / n * 1.0")]),
+    Mutation("clamp_passes_gradient", "the fast learners' log-std clamp passing gradient outside its range",
+             "formation_np/distributions.py",
+             [("return log_std, (raw == log_std)", "return log_std, (raw == raw)")]),
     # (end of the learner's block)
 ]
 

@@ -109,3 +109,48 @@ def test_plain_backward_is_the_gradient():
             num[idx] = (up - loss()) / 2e-6
             p[idx] = old
         np.testing.assert_allclose(g, num, atol=1e-6)
+
+
+@pytest.mark.breaks
+def test_plain_and_fast_agree_when_the_log_std_is_clamped():
+    """The approximators' raw log-std outside [LOG_STD_MIN, LOG_STD_MAX] (the output biases of
+    half the approximators 6 beyond the ends, of the others at the ends, so that about half
+    their rows are clamped): the loss is flat there, its gradient through the clamp zero, and
+    the plain reference's update still equals the fast one; the fast gradient w.r.t. those
+    biases agrees with central differences of Eq. (12)'s loss. Catches: a clamp that passes
+    the gradient outside its range (in the plain reference or in the fast code)."""
+    fast, _, rng = make(11)
+    K, lo, hi = fast.approx.K, plain.LOG_STD_MIN, plain.LOG_STD_MAX
+    bias = fast.approx.biases[-1]                                   # (K, 1, 2A): [mean, log-std]
+    for k in range(K):
+        far = 6.0 if k % 2 == 0 else 0.0
+        bias[k, 0, A:] = [hi + far, lo - far]
+    fast.targets["approx"].params[:] = fast.approx.params
+    ref = plain.Agents.from_fast(fast)
+    b = batch(rng)
+    # the raw log-std of every approximator on this batch: clamped everywhere or on some rows
+    xj = b.obs[:, fast.modelled].transpose(1, 0, 2)                 # (K, S, O)
+    raw = fast.approx(xj)[..., A:]
+    outside = (raw > hi) | (raw < lo)
+    assert outside[0::2].all()
+    assert 0.2 < outside[1::2].mean() < 0.8
+    # d loss / d (log-std output biases) against central differences
+    fast.approx_loss(b.obs, b.act)
+    grad = fast.approx.dbiases[-1][:, 0, A:].copy()
+    assert np.all(grad[0::2] == 0.0)                                # wholly clamped: no gradient
+    num = np.zeros_like(grad)
+    for k in range(K):
+        for c in range(A):
+            old = bias[k, 0, A + c]
+            bias[k, 0, A + c] = old + 1e-6
+            up = fast.approx_loss(b.obs, b.act)
+            bias[k, 0, A + c] = old - 1e-6
+            num[k, c] = (up - fast.approx_loss(b.obs, b.act)) / 2e-6
+            bias[k, 0, A + c] = old
+    np.testing.assert_allclose(grad, num, rtol=1e-5, atol=1e-8)
+    assert np.abs(grad[1::2]).min() > 1e-4                          # partly clamped: a gradient
+    for _ in range(3):
+        fast.update(b)
+        plain.update(ref, *b)
+        assert compare(fast, ref) < 1e-10
+        b = batch(rng)

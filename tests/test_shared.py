@@ -206,3 +206,35 @@ def test_shared_checkpoint_round_trip(tmp_path):
     obs = rng.standard_normal((2, 7, 25))
     np.testing.assert_array_equal(policy(obs), ag.policy(obs))
     assert cfg2 == cfg
+
+
+@pytest.mark.breaks
+def test_plain_shared_update_equals_the_fast_one_when_the_log_std_is_clamped():
+    """The shared approximator's raw log-std outside [LOG_STD_MIN, LOG_STD_MAX] (one output 6
+    above the top on every row, the other about half its rows below the bottom): the plain
+    reference's updates still equal the fast ones, and the wholly clamped output gets no
+    gradient. Catches: a clamp that passes the gradient outside its range (plain or fast)."""
+    rng = np.random.default_rng(3)
+    cfg = TrainConfig(dtype="float64", hidden=(16, 16), gamma=0.9)
+    env, _ = _world(4, rng)
+    buf = NeighbourhoodReplay(2000, env.obs_dim, 2, 3, np.float64)
+    _fill(buf, rng, n=3)
+    _fill(buf, rng, n=5)
+    fast = SharedMADDPG(env.obs_dim, 2, 3, cfg, np.random.default_rng(7))
+    lo, hi = plain.LOG_STD_MIN, plain.LOG_STD_MAX
+    fast.approx.params[:] = rng.uniform(-0.3, 0.3, fast.approx.params.shape)   # O(1) outputs
+    fast.approx.biases[-1][0, 0, 2:] = [hi + 6.0, lo]
+    fast.targets["approx"].params[:] = fast.approx.params
+    ref = plain_shared.SharedAgent.from_fast(fast)
+    b = buf.sample(64, rng)
+    raw = fast.approx(b.nbr_obs[b.nbr_mask > 0][None])[0, :, 2:]
+    assert (raw[:, 0] > hi).all() and 0.2 < (raw[:, 1] < lo).mean() < 0.8
+    for _ in range(5):
+        fast.update(b)
+        plain_shared.update(ref, b)
+        b = buf.sample(64, rng)
+    got = plain.from_stack(fast.approx, 0)
+    for x, y in zip(got.params(), ref.approx.params()):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-10)
+    # the wholly clamped output's bias never moved (its gradient is zero, so is its Adam step)
+    assert got.b[-1][2] == hi + 6.0
