@@ -162,6 +162,11 @@ MUTATIONS = [
     Mutation("clamp_passes_gradient", "the fast learners' log-std clamp passing gradient outside its range",
              "formation_np/distributions.py",
              [("return log_std, (raw == log_std)", "return log_std, (raw == raw)")]),
+    Mutation("reported_q_is_target", "the reported critic value (update's \"q\") being the target's mean", M,
+             [("return loss, float(q.sum()) / q.size", "return loss, float(y.sum()) / y.size")]),
+    Mutation("shared_reported_q_is_target", "the shared learner's reported critic value being the target's mean",
+             "formation_np/shared.py",
+             [("return loss, float(q.mean())", "return loss, float(y.mean())")]),
     # (end of the learner's block)
 ]
 

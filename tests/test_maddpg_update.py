@@ -282,3 +282,24 @@ def test_exploration_noise_is_clipped_to_the_action_box():
     assert 0.3 < np.mean(np.abs(noisy) == 1.0) < 0.9
     inside = np.abs(noisy) < 1.0
     assert np.abs(noisy - clean)[inside].std() > 0.3             # the noise is there
+
+
+# ---- what update reports ----------------------------------------------------------------------
+@pytest.mark.parametrize("settings", CRITIC_SETTINGS, ids=["estimated", "true", "own"])
+def test_update_reports_the_mean_q_of_the_replayed_actions(settings):
+    """update()["q"] is the mean over agents and samples of Q_i(s, a) of the replayed actions,
+    by the critics as the update found them (step 3 reads them before their step), computed
+    here with the plain reference one critic at a time; it is not the mean target y of
+    Eq. (13). Catches: the reported Q being the target's mean (or the critics' after the step)."""
+    from formation_np import plain
+    rng = np.random.default_rng(12)
+    ag, b = agent(12, gamma=0.9, **settings), batch(rng)
+    separate_targets(ag, rng)
+    cfg = ag.config
+    acts = [b.act[:, j] for j in range(N)]
+    q = np.mean([plain.forward(plain.from_stack(ag.critics, i), plain.critic_input(cfg, i, b.obs, acts))[0]
+                 for i in range(N)])
+    y = float(ag.critic_target(b.next_obs, b.rew, b.done).mean())
+    assert abs(q - y) > 1e-2                                         # the two can be told apart
+    out = ag.update(b)
+    assert out["q"] == pytest.approx(q, rel=1e-12, abs=1e-14)

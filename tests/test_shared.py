@@ -238,3 +238,26 @@ def test_plain_shared_update_equals_the_fast_one_when_the_log_std_is_clamped():
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-10)
     # the wholly clamped output's bias never moved (its gradient is zero, so is its Adam step)
     assert got.b[-1][2] == hi + 6.0
+
+
+@pytest.mark.breaks
+@pytest.mark.parametrize("estimation", [True, False])
+def test_shared_update_reports_the_mean_q_of_the_replayed_actions(estimation):
+    """SharedMADDPG.update()["q"] is the mean over the batch of Q(o_i, a_i, {o_j, a_j}, m) of
+    the replayed actions, by the critic as the update found it, computed here with the plain
+    reference; not the mean target y of Eq. (13). Catches: the reported Q being the target's
+    mean."""
+    rng = np.random.default_rng(4)
+    cfg = TrainConfig(dtype="float64", hidden=(16, 16), gamma=0.9, policy_estimation=estimation)
+    env, _ = _world(4, rng)
+    buf = NeighbourhoodReplay(2000, env.obs_dim, 2, 3, np.float64)
+    _fill(buf, rng, n=4)
+    fast = SharedMADDPG(env.obs_dim, 2, 3, cfg, np.random.default_rng(8))
+    for net in (fast.critics, fast.targets["critics"]):              # O(1) values, apart
+        net.params[:] = rng.uniform(-0.5, 0.5, net.params.shape)
+    b = buf.sample(64, rng)
+    x = plain_shared.critic_input(b.obs, b.act, b.nbr_obs, b.nbr_act, b.nbr_mask)
+    q = float(plain.forward(plain.from_stack(fast.critics, 0), x)[0].mean())
+    y = float(fast.critic_target(b).mean())
+    assert abs(q - y) > 1e-2
+    assert fast.update(b)["q"] == pytest.approx(q, rel=1e-12, abs=1e-14)
