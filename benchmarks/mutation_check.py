@@ -127,6 +127,46 @@ MUTATIONS = [
     # ---- issue 24: the world's breaks (env, rewards, consensus, restarts) ----
     # (end of the world's block)
     # ---- issue 24: the learner's breaks (deployment, schedule, plain reference, reports) ----
+    Mutation("deploy_live_actors", "the live actors deployed when the config asks for the target actors", M,
+             [('net = self.targets["actors"] if self.config.deploy_target_actor else self.actors',
+               "net = self.actors")]),
+    Mutation("export_live_actors", "export_policy ships the live actors when the config asks for the "
+             "target actors", "formation_np/checkpoint.py",
+             [('key = "actors.target" if config.deploy_target_actor else "actors.params"',
+               'key = "actors.params"')]),
+    Mutation("load_policy_live_actors", "a checkpoint's policy loaded (evaluate) with its live actors as the "
+             "deployed ones", M,
+             [('(f"{name}.target", self.targets[name].params)):',
+               '(f"{name}.params" if policy_only else f"{name}.target", self.targets[name].params)):')]),
+    Mutation("first_update_late", "the first update one vector step late (train loop)", T,
+             [("learning = len(buf) >= max(cfg.warmup, cfg.batch_size)",
+               "learning = len(buf) - env.B >= max(cfg.warmup, cfg.batch_size)")]),
+    Mutation("shared_first_update_late", "the first update one vector step late (shared learner's loop)",
+             "formation_np/train_shared.py",
+             [("if len(buf) >= max(cfg.warmup, cfg.batch_size):",
+               "if len(buf) - world.R >= max(cfg.warmup, cfg.batch_size):")]),
+    Mutation("noise_schedule_backwards", "the exploration noise schedule running backwards (noise_end "
+             "to noise_start)", "formation_np/config.py",
+             [("return self.noise_start + frac * (self.noise_end - self.noise_start)",
+               "return self.noise_end + frac * (self.noise_start - self.noise_end)")]),
+    Mutation("lr_schedule_backwards", "the shared learner's learning-rate decay running backwards (lr_end "
+             "up to the full rates)", "formation_np/train_shared.py",
+             [("frac = 1.0 - (1.0 - cfg.lr_end) * min(1.0, transitions / cfg.total_transitions)",
+               "frac = cfg.lr_end + (1.0 - cfg.lr_end) * min(1.0, transitions / cfg.total_transitions)")]),
+    Mutation("plain_clamp_passes_gradient", "the plain reference's log-std clamp passing gradient outside "
+             "its range", "formation_np/plain.py",
+             [("dls = -(z * z - 1.0 + lam) / S * (raw == log_std)", "dls = -(z * z - 1.0 + lam) / S * 1.0")]),
+    Mutation("plain_shared_clamp_passes_gradient", "the shared plain reference's log-std clamp passing "
+             "gradient outside its range", "formation_np/plain_shared.py",
+             [("dls = -(z * z - 1.0 + lam) * w / n * (raw == log_std)", "dls = -(z * z - 1.0 + lam) * w / n * 1.0")]),
+    Mutation("clamp_passes_gradient", "the fast learners' log-std clamp passing gradient outside its range",
+             "formation_np/distributions.py",
+             [("return log_std, (raw == log_std)", "return log_std, (raw == raw)")]),
+    Mutation("reported_q_is_target", "the reported critic value (update's \"q\") being the target's mean", M,
+             [("return loss, float(q.sum()) / q.size", "return loss, float(y.sum()) / y.size")]),
+    Mutation("shared_reported_q_is_target", "the shared learner's reported critic value being the target's mean",
+             "formation_np/shared.py",
+             [("return loss, float(q.mean())", "return loss, float(y.mean())")]),
     # (end of the learner's block)
 ]
 
