@@ -443,8 +443,9 @@ class TrainConfig:
     """Floating-point type of the networks during training ("float32" or "float64")."""
     lr_end: float = 1.0
     """The learning rates decay linearly from their values above to this fraction of them over
-    ``total_transitions`` (1.0: constant, as every per-agent preset). Used by the shared learner
-    (formation_np.train_shared), whose checkpoints swing with constant rates (figures/general.md)."""
+    ``total_transitions`` (1.0: constant, as every per-agent preset). Only the shared learner
+    (formation_np.train_shared) reads it, whose checkpoints swing with constant rates
+    (figures/general.md); with ``learner="maddpg"`` any other value is refused, not ignored."""
     learner: str = "maddpg"
     """"maddpg": the paper's learner, one actor, critic and N - 1 approximators per robot
     (formation_np.maddpg), for one formation of fixed N; "shared": one actor, one neighbourhood
@@ -494,6 +495,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be an integer >= 0 (transitions), got {getattr(self, name)!r}")
         if not 0.0 < self.lr_end <= 1.0:
             raise ValueError(f"lr_end must lie in (0, 1] (a fraction of the learning rates), got {self.lr_end}")
+        if self.lr_end != 1.0 and self.learner != "shared":
+            raise ValueError(f"lr_end={self.lr_end} is read only by the shared learner (learner="
+                             f"'shared'); the per-agent learner {self.learner!r} keeps its rates "
+                             "constant: leave lr_end at 1.0")
         for name in ("action_reg", "entropy_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")

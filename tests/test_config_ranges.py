@@ -92,3 +92,12 @@ def test_exploration_noise_decays_linearly_from_noise_start_to_noise_end(start, 
     sig = np.array([cfg.noise(int(t)) for t in ts])
     steps = np.diff(sig) * np.sign(end - start)                    # >= 0 along the way to end
     assert np.all(steps >= -1e-15) and sig[0] == pytest.approx(start) and sig[-1] == pytest.approx(end)
+
+
+def test_lr_end_is_refused_for_the_learner_that_does_not_read_it():
+    """Only the shared learner decays its learning rates: lr_end on the per-agent one is refused
+    (it was silently ignored), and accepted where it is read."""
+    from formation_np.config import preset
+    with pytest.raises(ValueError, match="lr_end.*shared"):
+        preset("smoke").replace(lr_end=0.5)
+    assert preset("general").replace(lr_end=0.5).lr_end == 0.5
