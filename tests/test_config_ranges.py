@@ -61,7 +61,9 @@ def test_the_ends_of_each_range_are_accepted(cls, table):
         for v in (low, high):
             if v == float("inf"):
                 continue
-            cls(**{name: int(v) if kind in ("int", int) else float(v)})
+            # lr_end is read (and accepted below 1) by the shared learner only
+            base = PRESETS["general"] if name == "lr_end" else cls()
+            base.replace(**{name: int(v) if kind in ("int", int) else float(v)})
 
 
 @pytest.mark.parametrize("item", ["env.dt=1e-310", "env.a_max=1e308", "env.collision_reward=-1e308",
