@@ -125,6 +125,42 @@ MUTATIONS = [
               ("last = agent.update(buf.sample(cfg.batch_size, rng))",
                "last = {} if buf.sample(cfg.batch_size, rng) else {}")]),
     # ---- issue 24: the world's breaks (env, rewards, consensus, restarts) ----
+    Mutation("progress_from_start", "the progress reward measured from the episode's start "
+             "(prev_err never moved on)", "formation_np/env.py",
+             [("self.prev_nearest, self.prev_err = nearest, e",
+               "self.prev_nearest, self.prev_err = nearest, self.prev_err")]),
+    Mutation("deepening_from_start", "the deepening collision rule compares with the start's "
+             "distance (prev_nearest never moved on)", "formation_np/env.py",
+             [("self.prev_nearest, self.prev_err = nearest, e",
+               "self.prev_nearest, self.prev_err = self.prev_nearest, e")]),
+    Mutation("consensus_ignores_links", "Consensus.step mixes over every edge of G whatever the "
+             "links mask says", "formation_np/consensus.py",
+             [("laplacian(self.A * links)", "laplacian(self.A)")]),
+    Mutation("env_links_unused", "the env never hands its working links to the consensus step",
+             "formation_np/env.py", [("self._links(), self._frame)", "None, self._frame)")]),
+    Mutation("link_dropout_no_effect", "link_dropout draws failures but no link fails",
+             "formation_np/env.py",
+             [("links = links * (up | up.transpose(0, 2, 1))", "links = links * 1.0")]),
+    Mutation("switching_no_effect", "switch_every keeps the whole graph in every phase",
+             "formation_np/env.py",
+             [("links[sw] = np.stack(self._edge_parity)[phase[sw]]", "links[sw] = 1.0")]),
+    Mutation("loop_acts_on_old_obs", "after a restart the train loop acts on the old episode's "
+             "last observation", T,
+             [("loop.obs = env.reset(rng, mask=ended)",
+               "loop.obs = (env.reset(rng, mask=ended), next_obs)[1]")]),
+    Mutation("shared_loop_acts_on_old_obs", "after a restart the shared learner's loop acts on "
+             "the old episode's last observation", "formation_np/train_shared.py",
+             [("obs = world.reset(rng, ended)", "obs = (world.reset(rng, ended), obs2)[1]")]),
+    Mutation("env_reset_returns_old_obs", "FormationEnv.reset(mask) returns the restarted "
+             "environments' old observations", "formation_np/env.py",
+             [("obs[idx] = self._observe(idx)", "obs[idx] = (self._observe(idx), obs[idx])[1]")]),
+    Mutation("task_reset_keeps_old_obs", "TaskWorld.reset(mask) keeps the restarted "
+             "environments' old observations", "formation_np/tasks.py",
+             [("self._obs[gi][idx] = fresh[idx]", "self._obs[gi][idx] = self._obs[gi][idx]")]),
+    Mutation("vector_autoreset_old_obs", "the vector env's autoreset returns the discarded "
+             "step's observation, not the new episode's first", "formation_np/vector.py",
+             [("obs = self.world.reset(self._np_random, mask=restart)",
+               "self.world.reset(self._np_random, mask=restart)")]),
     # (end of the world's block)
     # ---- issue 24: the learner's breaks (deployment, schedule, plain reference, reports) ----
     # (end of the learner's block)

@@ -351,3 +351,139 @@ def test_close_pair_starts_put_one_pair_inside_the_safe_distance_and_no_closer()
     env.reset(np.random.default_rng(1))
     frac = (nearest_distances(env.p).min(1) < 0.8).mean()
     assert 0.4 < frac < 0.6
+
+
+# ---- what the world carries from one step to the next: the progress reward's and the deepening
+# rule's "last step", the links of the consensus step
+@pytest.mark.breaks
+@pytest.mark.parametrize("robot", ["point", "unicycle"])
+def test_progress_reward_pays_the_distance_closed_since_the_last_step(robot):
+    """reward="progress": r_t = k_p (||e_t-1|| - ||e_t||) - k_e ||e_t|| - k_a ||a_t||^2
+    - k_q ||(q_t - q_t-1) / (a_max dt)||^2, where e_t-1 is the error after the *last* step (after
+    a reset: at the new start), on a random walk; a colliding robot gets -10 instead."""
+    cfg = EnvConfig(robot=robot, reward="progress", error_norm="l2", collision_ends_episode=False,
+                    episode_steps=1000, progress_weight=5.0, error_weight=0.3, effort_weight=0.05,
+                    accel_weight=0.2)
+    B, rng = 6, RNG(2)
+    env = FormationEnv(None, cfg, B)
+    env.reset(rng, random_prob=1.0)
+    error = lambda: np.linalg.norm(env.desired() - env.p, axis=-1)    # ||e_i||_2, (B, N) m
+    e_prev, paid = error(), 0
+    for t in range(12):
+        if t == 6:                                                     # some episodes start anew
+            mask = np.arange(B) % 2 == 0
+            env.reset(rng, mask=mask, random_prob=1.0)
+            e_prev = np.where(mask[:, None], error(), e_prev)
+        a, q_old = rng.uniform(-1, 1, (B, 4, 2)), env.q.copy()
+        _, r, _, _, info = env.step(a)
+        e = error()
+        dq = (env.q - q_old) / (cfg.a_max * cfg.dt)
+        want = 5.0 * (e_prev - e) - 0.3 * e - 0.05 * (a * a).sum(-1) - 0.2 * (dq * dq).sum(-1)
+        ok = ~info["collided"]
+        np.testing.assert_allclose(r[ok], want[ok], rtol=0, atol=1e-12, err_msg=f"step {t}")
+        np.testing.assert_array_equal(r[~ok], cfg.collision_reward)
+        paid += ok.sum()
+        e_prev = e
+    assert paid >= 0.8 * 12 * B * 4                                     # mostly progress, few -10
+
+
+@pytest.mark.breaks
+def test_deepening_rule_compares_with_the_last_steps_distance():
+    """collision_rule="deepening": robot i collides at step t iff its nearest-neighbour distance
+    L_t is below the safe distance and below L_t-1, the distance after the *last* step (at the
+    start for the first step). A random walk from starts with one pair inside the safe distance,
+    on which comparing with the start's distance would decide otherwise often."""
+    cfg = EnvConfig(robot="point", collision_ends_episode=False, episode_steps=1000,
+                    random_start_prob=1.0, close_pair_prob=1.0)
+    B, rng = 16, RNG(5)
+    env = FormationEnv(None, cfg, B)
+    env.reset(rng)
+    from formation_np.env import nearest_distances
+    d = env.scenario.safe_distance
+    start = prev = nearest_distances(env.p)
+    assert (start < d).any(1).all()                                    # one close pair in each
+    differs = 0
+    for t in range(15):
+        _, r, _, _, info = env.step(0.3 * rng.uniform(-1, 1, (B, 4, 2)))
+        near = info["nearest"]
+        np.testing.assert_allclose(near, nearest_distances(env.p), rtol=0, atol=1e-12)
+        want = (near < d) & (near < prev)
+        np.testing.assert_array_equal(info["collided"], want, err_msg=f"step {t}")
+        np.testing.assert_array_equal(r[want], cfg.collision_reward)
+        differs += np.sum(want != ((near < d) & (near < start)))
+        prev = near
+    assert differs >= 10
+
+
+RING4_EDGES = [(0, 1), (1, 2), (2, 3), (3, 0)]          # graph_edges("ring", 4)
+
+
+def ring_links_used(before, after, eps):
+    """The links of the 4-ring's edges (B, 4), in RING4_EDGES order, that a consensus step from
+    estimates ``before`` to ``after`` (B, 4, 3) used, read off the followers 1, 2, 3 (no pinning):
+    x'_i - x_i = eps sum_j l_ij (x_j - x_i) for the planar parts, two equations in the two links
+    of robot i. Also returns each solve's condition number; edges 1 and 2 are read twice (robots
+    1 and 2, robots 2 and 3), and must agree."""
+    x, y = before[..., :2], after[..., :2]
+    links, conds, again = np.zeros((len(x), 4)), [], {}
+    for i, (j, k, ej, ek) in {1: (0, 2, 0, 1), 2: (1, 3, 1, 2), 3: (2, 0, 2, 3)}.items():
+        M = eps * np.stack([x[:, j] - x[:, i], x[:, k] - x[:, i]], -1)        # (B, 2, 2)
+        conds.append(np.linalg.cond(M))
+        ll = np.linalg.solve(M, (y[:, i] - x[:, i])[..., None])[..., 0]       # (B, 2)
+        if i == 2:
+            again = {ej: ll[:, 0], ek: ll[:, 1]}
+        else:
+            links[:, ej], links[:, ek] = ll[:, 0], ll[:, 1]
+    for e, ll in again.items():
+        np.testing.assert_allclose(ll, links[:, e], atol=1e-6)               # a link is symmetric
+    return links, np.max(conds)
+
+
+def lossy_env(B=8, **changes):
+    """Point robots on the paper's 4-ring, each starting from its own estimate (so that the
+    estimates disagree and every working link moves them), at random starts. (As they converge,
+    the differences line up with the slowest mode and the links can no longer be read off: a
+    few steps only.)"""
+    cfg = EnvConfig(robot="point", initial_estimate="own", episode_steps=1000, **changes)
+    env = FormationEnv(None, cfg, B)
+    env.reset(RNG(3), random_prob=1.0)
+    assert env.scenario.graph == "ring" and env.config.leaders == (0,)
+    return env
+
+
+@pytest.mark.breaks
+def test_link_dropout_fails_each_link_with_its_probability_in_the_consensus_step():
+    """link_dropout = 0.4: in the consensus step of every env step each link of G is either
+    working (l = 1) or failed (l = 0), both ends agree, and about 40 % fail (1280 links drawn:
+    the standard error of the share is 0.014). Without dropout every link works."""
+    for p in (0.4, 0.0):
+        env, ls = lossy_env(B=32, link_dropout=p), []
+        for _ in range(10):
+            before = env.est.copy()
+            env.step(np.zeros((env.B, 4, 2)))
+            links, cond = ring_links_used(before, env.est, env.config.consensus_eps)
+            assert cond < 1e7                   # the links can be read off (not collinear)
+            np.testing.assert_allclose(links, np.round(links), atol=1e-6)
+            ls.append(np.round(links))
+        failed = 1.0 - np.mean(ls)
+        assert (0.33 < failed < 0.47) if p else failed == 0.0, (p, failed)
+
+
+@pytest.mark.breaks
+def test_switching_graph_uses_its_even_then_its_odd_edges():
+    """switch_every = 3: the steps t = 0, 1, 2 (t counted in the episode before the step) mix over
+    the even-numbered edges of the ring only ((0, 1), (2, 3)), t = 3, 4, 5 over the odd ones
+    ((1, 2), (3, 0)), and so on; with dropout on top, a link works only in its own phase."""
+    even, odd = np.array([1.0, 0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0, 1.0])
+    for p in (0.0, 0.3):
+        env, seen = lossy_env(switch_every=3, link_dropout=p), []
+        for t in range(12):
+            before = env.est.copy()
+            env.step(np.zeros((env.B, 4, 2)))
+            links, cond = ring_links_used(before, env.est, env.config.consensus_eps)
+            assert cond < 1e7                   # the links can be read off (not collinear)
+            phase = even if (t // 3) % 2 == 0 else odd
+            np.testing.assert_allclose(links * (1 - phase), 0.0, atol=1e-6, err_msg=f"step {t}")
+            seen.append(links @ phase / 2)                     # share of the phase's links working
+        working = np.mean(seen)
+        assert working == pytest.approx(1.0, abs=1e-6) if p == 0 else 0.55 < working < 0.85, working
