@@ -163,3 +163,30 @@ def test_laplacian_of_a_stack_is_the_stack_of_laplacians():
     L = laplacian(A)
     for b in range(3):
         np.testing.assert_array_equal(L[b], np.diag(A[b].sum(1)) - A[b])
+
+
+@pytest.mark.breaks
+@given(graphs, st.integers(3, 6), st.integers(0, 2**31))
+def test_step_over_working_links_mixes_over_those_links_only(graph, n, seed):
+    """With a links mask l (B, N, N), one step is the pinned equation on the working edges only:
+    z_i <- z_i + eps [sum_j a_ij l_ij (z_j - z_i) + g_i (z^r - z_i)], z = (x, y, cos, sin), the
+    heading read back as the angle of (cos, sin). Edge (0, 1), in every graph here, is down, so
+    robot 1's estimate must not see robot 0's; a robot with every link down and no pinning keeps
+    its estimate."""
+    rng = np.random.default_rng(seed)
+    eps, B = 0.2, 3
+    cons = Consensus.build(n, graph, leaders=[0], eps=eps)
+    est, ref = rng.uniform(-2, 2, (B, n, 3)), rng.uniform(-1, 1, (B, 3))
+    up = np.triu(rng.random((B, n, n)) < 0.5, 1)
+    links = (up | up.transpose(0, 2, 1)).astype(float)
+    links[:, 0, 1] = links[:, 1, 0] = 0.0
+    links[0, n - 1] = links[0, :, n - 1] = 0.0                    # robot n-1 cut off in env 0
+    out = cons.step(est, ref, links=links)
+    unit = lambda s: np.concatenate([s[..., :2], np.cos(s[..., 2:]), np.sin(s[..., 2:])], -1)
+    z, zr = unit(est), unit(ref)[:, None]                          # (B, N, 4), (B, 1, 4)
+    a = (cons.A * links)[..., None]                                # a_ij l_ij, (B, N, N, 1)
+    want = z + eps * ((a * (z[:, None] - z[:, :, None])).sum(2) + cons.gains[:, None] * (zr - z))
+    np.testing.assert_allclose(out[..., :2], want[..., :2], rtol=0, atol=1e-12)
+    turn = out[..., 2] - np.arctan2(want[..., 3], want[..., 2])
+    np.testing.assert_allclose(np.angle(np.exp(1j * turn)), 0.0, rtol=0, atol=1e-9)   # mod 2 pi
+    np.testing.assert_allclose(out[0, n - 1, :2], est[0, n - 1, :2], rtol=0, atol=1e-12)
