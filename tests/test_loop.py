@@ -192,3 +192,37 @@ def test_train_stores_clipped_actions(recorded_training):
     assert np.abs(acts).max() <= 1.0
     assert np.abs(acts[:warm]).max() > 0.9 and np.mean(np.abs(acts[:warm]) == 1.0) == 0.0
     assert np.mean(np.abs(acts[warm:]) == 1.0) > 0.3
+
+
+class ObservationRecorder:
+    """A learner that acts 0 and records, at every act(), the observation it was handed and the
+    observation of the state the environments are in (``env.observe()``) at that moment."""
+
+    def __init__(self, env):
+        self.env, self.seen = env, []
+
+    def act(self, obs, noise, rng):
+        self.seen.append((np.array(obs, copy=True), self.env.observe(), self.env.t.copy()))
+        return np.zeros((self.env.B, self.env.N, self.env.act_dim))
+
+    def update(self, batch):
+        return {}
+
+
+@pytest.mark.breaks
+def test_after_a_restart_the_next_action_sees_the_new_episodes_first_observation():
+    """Every action of the loop is computed from the observation of the state the environments
+    are in: after a restart, the new episode's first observation (t = 0), not the old episode's
+    last one. 3-step episodes, restarts at every third step, random and paper starts."""
+    cfg = preset("smoke").replace(warmup=0, env={"episode_steps": 3, "random_start_prob": 0.5})
+    rng = np.random.default_rng(0)
+    env = FormationEnv(paper_scenario(), cfg.env, cfg.n_envs)
+    agent = ObservationRecorder(env)
+    buf = ReplayBuffer(cfg.buffer_size, env.N, env.obs_dim, env.act_dim, np.dtype(cfg.dtype))
+    loop = LoopState.start(env, rng)
+    for _ in range(10):
+        vector_step(agent, env, buf, rng, cfg, loop)
+    assert len(agent.seen) == 10 and loop.episodes >= 3 * env.B
+    for k, (obs, now, t) in enumerate(agent.seen):
+        np.testing.assert_allclose(obs, now, rtol=0, atol=1e-12, err_msg=f"vector step {k}")
+    assert sum((t == 0).all() for _, _, t in agent.seen[1:]) == 3     # steps 3, 6, 9: restarted

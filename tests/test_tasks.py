@@ -113,3 +113,40 @@ def test_train_cli_refuses_resume_and_scenario_for_the_shared_learner(tmp_path, 
         rc = train_mod.main(["--preset", "general", "--out", str(tmp_path / "x"), *extra])
         assert rc == 2
         assert "shared learner" in capsys.readouterr().err
+
+
+@pytest.mark.breaks
+def test_shared_training_acts_on_the_new_episodes_first_observation(monkeypatch):
+    """train_shared's loop computes every action from the observation of the state its worlds
+    are in (every group's ``env.observe()``; no sensing noise here, so the two are equal): after
+    a restart, the new episode's first observation (t = 0), not the old episode's last one."""
+    import formation_np.train_shared as ts
+    worlds, seen = [], []
+
+    class RecordedWorld(ts.TaskWorld):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            worlds.append(self)
+
+    act = ts.SharedMADDPG.act
+
+    def recorded_act(self, obs, noise, rng):
+        groups = worlds[-1].groups
+        now = np.concatenate([g.env.observe().reshape(-1, obs.shape[-1]) for g in groups])
+        t = np.concatenate([np.repeat(g.env.t, g.env.N) for g in groups])
+        seen.append((np.array(obs, copy=True), now, t))
+        return act(self, obs, noise, rng)
+
+    monkeypatch.setattr(ts, "TaskWorld", RecordedWorld)
+    monkeypatch.setattr(ts.SharedMADDPG, "act", recorded_act)
+    # the end-of-run evaluation (2 s of rollouts) is not what this is about: a fixed report
+    fixed = dict.fromkeys(ts.EVAL_COLUMNS, 0.0)
+    monkeypatch.setattr(ts, "evaluate_shared", lambda policy, cfg, val: dict(fixed))
+    cfg = preset("general").replace(total_transitions=330, warmup=0, batch_size=32, hidden=(8, 8),
+                                    eval_every=10**9, eval_random_starts=1, n_envs=6, buffer_size=2000,
+                                    env={"episode_steps": 3}, tasks={"noise_prob": 0.0})
+    train_shared(cfg, seed=0, progress=lambda s: None)
+    assert worlds[-1].R == 33 and len(seen) == 10                 # 10 vector steps of 33 robots
+    for k, (obs, now, t) in enumerate(seen):
+        np.testing.assert_allclose(obs, now, rtol=0, atol=1e-12, err_msg=f"vector step {k}")
+    assert sum((t == 0).all() for _, _, t in seen[1:]) == 3       # steps 3, 6, 9: restarted

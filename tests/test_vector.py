@@ -290,3 +290,28 @@ def test_the_readme_random_agent_runs(capsys):
     pytest.importorskip("pettingzoo")
     exec(compile(_readme_block("parallel_env(preset=\"horizon\")              #"), "README.md", "exec"), {})
     assert capsys.readouterr().out.count("episode ") == 3
+
+
+@pytest.mark.breaks
+def test_every_observation_returned_is_the_state_the_worlds_are_in(vec):
+    """What reset() and step() return, and what the caller's next action is computed from, is
+    the observation of the state each world is in (``world.observe()``): on the NEXT_STEP
+    autoreset step, the new episode's first observation (t = 0), not the discarded step's. Worlds
+    end at different steps: world 0 starts with a pair inside the safe distance (collides at
+    once under the literal rule), the others run to the 4-step limit."""
+    sc = paper_scenario()
+    env = vec.vector_env(3, preset="unicycle", collision_rule="literal", max_steps=4)
+    starts = np.stack([sc.initial_positions] + 2 * [1.5 * sc.initial_positions])
+    obs, _ = env.reset(seed=1, options={"starts": starts})
+    W, N = env.num_worlds, env.n_agents
+    now = lambda: env.world.observe().astype(np.float32).reshape(W * N, -1)
+    np.testing.assert_allclose(obs, now(), rtol=0, atol=1e-6)
+    rng, restarts, restarting = np.random.default_rng(0), [], np.zeros(W, bool)
+    for k in range(12):
+        obs, _, term, trunc, _ = env.step(rng.uniform(-1, 1, (W * N, 2)).astype(np.float32))
+        np.testing.assert_allclose(obs, now(), rtol=0, atol=1e-6, err_msg=f"step {k}")
+        assert np.all(env.world.t[restarting] == 0)
+        restarts.append(restarting)
+        restarting = (term | trunc).reshape(W, N).any(1)          # these start anew at the next step
+    restarts = np.array(restarts)
+    assert restarts.any(0).all() and (restarts.any(1) & ~restarts.all(1)).any()   # staggered ends
