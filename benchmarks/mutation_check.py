@@ -161,6 +161,12 @@ MUTATIONS = [
              "step's observation, not the new episode's first", "formation_np/vector.py",
              [("obs = self.world.reset(self._np_random, mask=restart)",
                "self.world.reset(self._np_random, mask=restart)")]),
+    Mutation("lossy_tasks_keep_every_link", "TaskWorld's lossy episodes get no link failures "
+             "and no switching (own estimates only)", "formation_np/tasks.py",
+             [("link_dropout=[tasks.link_dropout if lossy else cfg.link_dropout],\n"
+               "                         switch_every=[tasks.switch_every if lossy else cfg.switch_every])",
+               "link_dropout=[cfg.link_dropout],\n"
+               "                         switch_every=[cfg.switch_every])")]),
     # (end of the world's block)
     # ---- issue 24: the learner's breaks (deployment, schedule, plain reference, reports) ----
     # (end of the learner's block)

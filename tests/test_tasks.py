@@ -150,3 +150,26 @@ def test_shared_training_acts_on_the_new_episodes_first_observation(monkeypatch)
     for k, (obs, now, t) in enumerate(seen):
         np.testing.assert_allclose(obs, now, rtol=0, atol=1e-12, err_msg=f"vector step {k}")
     assert sum((t == 0).all() for _, _, t in seen[1:]) == 3       # steps 3, 6, 9: restarted
+
+
+@pytest.mark.breaks
+def test_lossy_episodes_mix_their_estimates_over_failing_and_switching_links():
+    """A lossy episode (``TaskConfig.lossy_fraction``: own initial estimates, link dropout 0.3,
+    a graph switching every 5 steps) mixes its estimates over fewer links than G: its first
+    consensus step, over the even-numbered edges only, is not the full graph's step from the same
+    estimates. A calm episode's is exactly the full graph's."""
+    cfg = preset("general")
+    for lossy in (1.0, 0.0):
+        world = TaskWorld(cfg.env, cfg.tasks.replace(lossy_fraction=lossy, noise_prob=0.0), 6)
+        rng = np.random.default_rng(0)
+        world.reset(rng)
+        before = [(g.env.est.copy(), g.env.ref.copy()) for g in world.groups]
+        world.step(np.zeros((world.R, 2)), rng)
+        for g, (est, ref) in zip(world.groups, before):
+            env = g.env
+            full = env.consensus.step(est, ref, env.ref_velocity, env.config.dt)
+            gap = np.abs(env.est - full).max(axis=(1, 2))                        # (B,)
+            if lossy:
+                assert np.all(gap > 1e-3), (env.N, gap)
+            else:
+                np.testing.assert_array_equal(gap, 0.0)
