@@ -451,21 +451,27 @@ def lossy_env(B=8, **changes):
     return env
 
 
+def links_per_step(env, steps):
+    """The links (steps, B, 4) that ``steps`` zero-action steps of ``lossy_env`` used in their
+    consensus steps, read off the estimates (ring_links_used); each one is 0 or 1."""
+    out = []
+    for _ in range(steps):
+        before = env.est.copy()
+        env.step(np.zeros((env.B, 4, 2)))
+        links, cond = ring_links_used(before, env.est, env.config.consensus_eps)
+        assert cond < 1e7                   # the links can be read off (not collinear)
+        np.testing.assert_allclose(links, np.round(links), atol=1e-6)
+        out.append(np.round(links))
+    return np.array(out)
+
+
 @pytest.mark.breaks
 def test_link_dropout_fails_each_link_with_its_probability_in_the_consensus_step():
     """link_dropout = 0.4: in the consensus step of every env step each link of G is either
     working (l = 1) or failed (l = 0), both ends agree, and about 40 % fail (1280 links drawn:
     the standard error of the share is 0.014). Without dropout every link works."""
     for p in (0.4, 0.0):
-        env, ls = lossy_env(B=32, link_dropout=p), []
-        for _ in range(10):
-            before = env.est.copy()
-            env.step(np.zeros((env.B, 4, 2)))
-            links, cond = ring_links_used(before, env.est, env.config.consensus_eps)
-            assert cond < 1e7                   # the links can be read off (not collinear)
-            np.testing.assert_allclose(links, np.round(links), atol=1e-6)
-            ls.append(np.round(links))
-        failed = 1.0 - np.mean(ls)
+        failed = 1.0 - links_per_step(lossy_env(B=32, link_dropout=p), 10).mean()
         assert (0.33 < failed < 0.47) if p else failed == 0.0, (p, failed)
 
 
@@ -475,15 +481,9 @@ def test_switching_graph_uses_its_even_then_its_odd_edges():
     the even-numbered edges of the ring only ((0, 1), (2, 3)), t = 3, 4, 5 over the odd ones
     ((1, 2), (3, 0)), and so on; with dropout on top, a link works only in its own phase."""
     even, odd = np.array([1.0, 0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0, 1.0])
+    phase = np.array([even if (t // 3) % 2 == 0 else odd for t in range(12)])[:, None]   # (12, 1, 4)
     for p in (0.0, 0.3):
-        env, seen = lossy_env(switch_every=3, link_dropout=p), []
-        for t in range(12):
-            before = env.est.copy()
-            env.step(np.zeros((env.B, 4, 2)))
-            links, cond = ring_links_used(before, env.est, env.config.consensus_eps)
-            assert cond < 1e7                   # the links can be read off (not collinear)
-            phase = even if (t // 3) % 2 == 0 else odd
-            np.testing.assert_allclose(links * (1 - phase), 0.0, atol=1e-6, err_msg=f"step {t}")
-            seen.append(links @ phase / 2)                     # share of the phase's links working
-        working = np.mean(seen)
-        assert working == pytest.approx(1.0, abs=1e-6) if p == 0 else 0.55 < working < 0.85, working
+        links = links_per_step(lossy_env(switch_every=3, link_dropout=p), 12)           # (12, B, 4)
+        np.testing.assert_array_equal(links * (1 - phase), 0.0)
+        working = (links * phase).sum() / (phase.sum() * links.shape[1])  # share of the phase's links
+        assert working == 1.0 if p == 0 else 0.55 < working < 0.85, working
