@@ -190,3 +190,63 @@ def test_shared_training_learning_rates_decay_linearly_to_lr_end(recorded_shared
         assert first[name] > last[name]
         rates = [u[2][name] for u in updates]
         assert all(b <= a for a, b in zip(rates, rates[1:]))
+
+
+@pytest.mark.breaks
+def test_shared_training_acts_on_the_new_episodes_first_observation(monkeypatch):
+    """train_shared's loop computes every action from the observation of the state its worlds
+    are in (every group's ``env.observe()``; no sensing noise here, so the two are equal): after
+    a restart, the new episode's first observation (t = 0), not the old episode's last one."""
+    import formation_np.train_shared as ts
+    worlds, seen = [], []
+
+    class RecordedWorld(ts.TaskWorld):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            worlds.append(self)
+
+    act = ts.SharedMADDPG.act
+
+    def recorded_act(self, obs, noise, rng):
+        groups = worlds[-1].groups
+        now = np.concatenate([g.env.observe().reshape(-1, obs.shape[-1]) for g in groups])
+        t = np.concatenate([np.repeat(g.env.t, g.env.N) for g in groups])
+        seen.append((np.array(obs, copy=True), now, t))
+        return act(self, obs, noise, rng)
+
+    monkeypatch.setattr(ts, "TaskWorld", RecordedWorld)
+    monkeypatch.setattr(ts.SharedMADDPG, "act", recorded_act)
+    # the end-of-run evaluation (2 s of rollouts) is not what this is about: a fixed report
+    fixed = dict.fromkeys(ts.EVAL_COLUMNS, 0.0)
+    monkeypatch.setattr(ts, "evaluate_shared", lambda policy, cfg, val: dict(fixed))
+    cfg = preset("general").replace(total_transitions=330, warmup=0, batch_size=32, hidden=(8, 8),
+                                    eval_every=10**9, eval_random_starts=1, n_envs=6, buffer_size=2000,
+                                    env={"episode_steps": 3}, tasks={"noise_prob": 0.0})
+    train_shared(cfg, seed=0, progress=lambda s: None)
+    assert worlds[-1].R == 33 and len(seen) == 10                 # 10 vector steps of 33 robots
+    for k, (obs, now, t) in enumerate(seen):
+        np.testing.assert_allclose(obs, now, rtol=0, atol=1e-12, err_msg=f"vector step {k}")
+    assert sum((t == 0).all() for _, _, t in seen[1:]) == 3       # steps 3, 6, 9: restarted
+
+
+@pytest.mark.breaks
+def test_lossy_episodes_mix_their_estimates_over_failing_and_switching_links():
+    """A lossy episode (``TaskConfig.lossy_fraction``: own initial estimates, link dropout 0.3,
+    a graph switching every 5 steps) mixes its estimates over fewer links than G: its first
+    consensus step, over the even-numbered edges only, is not the full graph's step from the same
+    estimates. A calm episode's is exactly the full graph's."""
+    cfg = preset("general")
+    for lossy in (1.0, 0.0):
+        world = TaskWorld(cfg.env, cfg.tasks.replace(lossy_fraction=lossy, noise_prob=0.0), 6)
+        rng = np.random.default_rng(0)
+        world.reset(rng)
+        before = [(g.env.est.copy(), g.env.ref.copy()) for g in world.groups]
+        world.step(np.zeros((world.R, 2)), rng)
+        for g, (est, ref) in zip(world.groups, before):
+            env = g.env
+            full = env.consensus.step(est, ref, env.ref_velocity, env.config.dt)
+            gap = np.abs(env.est - full).max(axis=(1, 2))                        # (B,)
+            if lossy:
+                assert np.all(gap > 1e-3), (env.N, gap)
+            else:
+                np.testing.assert_array_equal(gap, 0.0)
