@@ -482,6 +482,10 @@ class TrainConfig:
             if self.critic_input != "joint" or self.processes != 1:
                 raise ValueError('learner "shared" has one neighbourhood critic in one process: '
                                  'needs critic_input = "joint" and processes = 1')
+            if self.eval_random_starts < 1:
+                raise ValueError("learner \"shared\" selects its checkpoints on a validation set of "
+                                 "eval_random_starts random and as many hard starts a task: needs "
+                                 f"eval_random_starts >= 1, got {self.eval_random_starts}")
         if self.processes not in (1, 2):
             raise ValueError(f"processes must be 1 or 2, got {self.processes!r}")
         if self.dtype not in ("float32", "float64"):

@@ -103,3 +103,12 @@ def test_lr_end_is_refused_for_the_learner_that_does_not_read_it():
     with pytest.raises(ValueError, match="lr_end.*shared"):
         preset("smoke").replace(lr_end=0.5)
     assert preset("general").replace(lr_end=0.5).lr_end == 0.5
+
+
+def test_the_shared_learner_needs_a_validation_set():
+    """eval_random_starts = 0 leaves the shared learner no validation set to select on: refused
+    naming the field (it failed with a bare unpacking error in train_shared)."""
+    from formation_np.config import preset
+    with pytest.raises(ValueError, match="eval_random_starts >= 1"):
+        preset("general").replace(eval_random_starts=0)
+    assert preset("smoke").replace(eval_random_starts=0).eval_random_starts == 0
