@@ -214,8 +214,8 @@ MUTATIONS = [
 
 
 def make_copy(dest: Path, ref: str | None) -> None:
-    """The package, the tests and pyproject.toml, from the working tree or from commit ``ref``."""
-    parts = ["formation_np", "tests", "pyproject.toml"]
+    """The package, the tests, pyproject.toml and the README, from the working tree or from commit ``ref``."""
+    parts = ["formation_np", "tests", "pyproject.toml", "README.md"]  # (tests read the README)
     if ref is None:
         for p in parts:
             src = ROOT / p
