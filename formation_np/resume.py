@@ -161,6 +161,7 @@ def load_state(path: Path, cfg: TrainConfig, agent, env: FormationEnv, buf: Repl
             raise ValueError(f"{path} has no {key!r}: not a resumable checkpoint")
     # every meta key and the task, after the configuration and size checks (their messages first)
     meta = resume_checks.check_resume_meta(meta, path, env.scenario, seed)
+    resume_checks.check_progress(meta, path, cfg)
     agent.load_arrays(arrays)
     try:
         rng.bit_generator.state = meta["rng_state"]
@@ -177,7 +178,7 @@ def load_state(path: Path, cfg: TrainConfig, agent, env: FormationEnv, buf: Repl
         try:
             env.load_state(state)
         except ValueError as e:
-            raise ValueError(f"{path}: {e}") from None
+            raise ValueError(f"{path}: {e} (its arrays 'env.*' and meta 'env_generators')") from None
         loop.obs = np.array(arrays["loop.obs"])
         loop.ep_ret = np.array(arrays["loop.ep_ret"], float)
         loop.recent = [tuple(r) for r in arrays["loop.recent"].tolist()]
@@ -185,7 +186,10 @@ def load_state(path: Path, cfg: TrainConfig, agent, env: FormationEnv, buf: Repl
     else:
         loop.obs = env.reset(rng)
     if meta.get("replay_saved") and "replay.rows" in arrays:
-        buf.load_state(arrays["replay.rows"], meta.get("replay_ptr", len(arrays["replay.rows"])))
+        try:
+            buf.load_state(arrays["replay.rows"], meta.get("replay_ptr", len(arrays["replay.rows"])))
+        except ValueError as e:
+            raise ValueError(f"{path}: array 'replay.rows' and meta 'replay_ptr': {e}") from None
     return loop
 
 

@@ -20,6 +20,12 @@ The keys (all optional unless said; an older run's ``final.npz`` holds a subset)
 | replay_saved | whether the replay is stored | true or false |
 | best, first_success | evaluations (:func:`formation_np.train.evaluate_agent`) | null or an object with the evaluation's numbers |
 | last | the last update's losses | an object of numbers or nulls (a null becomes NaN) |
+
+:func:`check_progress` then checks the counters against this run's configuration: n_envs
+equal to the configuration's; transitions a whole number of vector steps, not beyond the budget
+(``--transitions``), at least the episodes and the replay's rows; next_eval no more than one
+evaluation period ahead (and, when a period is at least a vector step, ahead of transitions);
+replay_ptr inside the buffer.
 """
 from __future__ import annotations
 
@@ -118,3 +124,35 @@ def check_resume_meta(meta: dict, path, scenario=None, seed=None) -> dict:
     if last is not None:
         out["last"] = {k: float("nan") if v is None else v for k, v in last.items()}
     return out
+
+
+def check_progress(meta: dict, path, cfg) -> None:
+    """The counters of the checked metadata ``meta`` (:func:`check_resume_meta`) against this
+    run's :class:`~formation_np.config.TrainConfig` ``cfg`` (see the module docstring): a
+    damaged or crafted file, or a budget below the work done, is refused naming the key."""
+    t, ep = meta["transitions"], meta["episodes"]
+    if "n_envs" in meta and meta["n_envs"] != cfg.n_envs:
+        raise ValueError(f"{path}: meta 'n_envs' is {meta['n_envs']}, the configuration steps "
+                         f"n_envs = {cfg.n_envs} environments (a damaged or crafted file)")
+    if t % cfg.n_envs:
+        raise ValueError(f"{path}: meta 'transitions' ({t}) is not a whole number of vector steps "
+                         f"of n_envs = {cfg.n_envs} (a damaged or crafted file)")
+    if t > cfg.total_transitions:
+        raise ValueError(f"{path} has done {t} transitions, beyond this run's budget of "
+                         f"{cfg.total_transitions}: resume with --transitions above {t}")
+    if ep > t:
+        raise ValueError(f"{path}: meta 'episodes' ({ep}) exceeds its transitions ({t}): "
+                         "a damaged or crafted file")
+    if meta.get("replay_size", 0) > t:
+        raise ValueError(f"{path}: meta 'replay_size' ({meta['replay_size']}) exceeds its "
+                         f"transitions ({t}): a damaged or crafted file")
+    if meta.get("replay_ptr", 0) >= cfg.buffer_size:
+        raise ValueError(f"{path}: meta 'replay_ptr' ({meta['replay_ptr']}) lies outside the "
+                         f"replay buffer of buffer_size = {cfg.buffer_size}")
+    nxt = meta.get("next_eval")
+    if nxt is not None:
+        # the loop moves next_eval on by eval_every at each evaluation, once it has passed it
+        behind = cfg.eval_every >= cfg.n_envs and nxt <= t
+        if behind or nxt > t + cfg.eval_every:
+            raise ValueError(f"{path}: meta 'next_eval' ({nxt}) must lie in ({t}, {t + cfg.eval_every}]"
+                             f" (after its transitions, within one eval_every): a damaged or crafted file")

@@ -112,6 +112,15 @@ def _set_in(key, sub, value):
     (_set("last", [0.1]), "last"),
     (_set("task", "not a fingerprint"), "task"),
     (_set("rng_state", "x"), "rng_state"),
+    # the counters against the configuration (resume_checks.check_progress)
+    (_set("n_envs", 16), "n_envs"),
+    (_set("transitions", 399), "transitions"),
+    (_set("episodes", 10 ** 9), "episodes"),
+    (_set("replay_size", 10 ** 6), "replay_size"),
+    (_set("replay_ptr", 999_999), "replay_ptr"),
+    (_set("next_eval", 1), "next_eval"),
+    (_set("next_eval", 10 ** 9), "next_eval"),
+    (_set("env_generators", {"x": {}}), "env_generators"),
 ])
 def test_a_crafted_meta_key_is_refused_at_load_naming_it(run, tmp_path, change, key):
     d = _copy_with_meta(run, tmp_path / "r", change)
@@ -127,3 +136,24 @@ def test_a_null_loss_in_last_resumes_and_reports(run, tmp_path):
     res = train(CFG.replace(total_transitions=800), seed=3, out_dir=d, resume=True,
                 progress=lines.append, progress_every=0.0)
     assert res.best is not None and any("approx err" in ln for ln in lines)
+
+
+@pytest.mark.parametrize("done", [800, 10 ** 15])
+def test_a_budget_below_the_work_done_is_refused_naming_transitions(run, tmp_path, done):
+    """--resume --transitions T with more than T transitions done (or a crafted count beyond any
+    budget) is refused at load: it exited 0 having done nothing, and rewrote final.npz with the
+    smaller budget."""
+    d = _copy_with_meta(run, tmp_path / "r", _set("transitions", done))
+    before = (d / "resume.npz").read_bytes()
+    with pytest.raises(ValueError, match="--transitions above"):
+        train(CFG.replace(total_transitions=600), seed=3, out_dir=d, resume=True, progress=quiet)
+    assert not (d / "final.npz").exists() and (d / "resume.npz").read_bytes() == before
+
+
+def test_a_real_resume_passes_every_progress_check(run, tmp_path):
+    """The counters a run writes pass check_progress at the same and at a larger budget."""
+    from formation_np.resume_checks import check_progress, check_resume_meta
+    with np.load(run / "resume.npz", allow_pickle=False) as z:
+        meta = check_resume_meta(json.loads(str(z["meta_json"])), "resume.npz")
+    for budget in (400, 800, 10 ** 6):
+        check_progress(meta, "resume.npz", CFG.replace(total_transitions=budget))
