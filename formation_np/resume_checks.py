@@ -23,8 +23,8 @@ The keys (all optional unless said; an older run's ``final.npz`` holds a subset)
 
 :func:`check_progress` then checks the counters against this run's configuration: n_envs
 equal to the configuration's; transitions a whole number of vector steps, not beyond the budget
-(``--transitions``), at least the episodes and the replay's rows; next_eval no more than one
-evaluation period ahead (and, when a period is at least a vector step, ahead of transitions);
+(``--transitions``), at least the episodes and the replay's rows; next_eval no more than two
+evaluation periods ahead (and, when a period is at least a vector step, ahead of transitions);
 replay_ptr inside the buffer.
 """
 from __future__ import annotations
@@ -151,8 +151,9 @@ def check_progress(meta: dict, path, cfg) -> None:
                          f"replay buffer of buffer_size = {cfg.buffer_size}")
     nxt = meta.get("next_eval")
     if nxt is not None:
-        # the loop moves next_eval on by eval_every at each evaluation, once it has passed it
+        # the loop moves next_eval on by eval_every at each evaluation once it has passed it, and
+        # once more at the budget's end (the last evaluation), wherever it stood
         behind = cfg.eval_every >= cfg.n_envs and nxt <= t
-        if behind or nxt > t + cfg.eval_every:
-            raise ValueError(f"{path}: meta 'next_eval' ({nxt}) must lie in ({t}, {t + cfg.eval_every}]"
-                             f" (after its transitions, within one eval_every): a damaged or crafted file")
+        if behind or nxt > t + 2 * cfg.eval_every:
+            raise ValueError(f"{path}: meta 'next_eval' ({nxt}) must lie in ({t}, {t + 2 * cfg.eval_every}]"
+                             f" (after its transitions, within two eval_every): a damaged or crafted file")

@@ -157,3 +157,15 @@ def test_a_real_resume_passes_every_progress_check(run, tmp_path):
         meta = check_resume_meta(json.loads(str(z["meta_json"])), "resume.npz")
     for budget in (400, 800, 10 ** 6):
         check_progress(meta, "resume.npz", CFG.replace(total_transitions=budget))
+
+
+@pytest.mark.parametrize("n_envs, eval_every, total", [(8, 400, 400), (8, 1000, 800), (4, 3, 48),
+                                                       (6, 50, 300), (5, 7, 60)])
+def test_the_counters_of_real_runs_pass_the_progress_checks(tmp_path, n_envs, eval_every, total):
+    """Whatever the period and the vector width (a period shorter than a vector step too), the
+    counters a run saves pass check_progress, and the run resumes."""
+    cfg = CFG.replace(n_envs=n_envs, eval_every=eval_every, total_transitions=total, warmup=40,
+                      batch_size=16)
+    train(cfg, seed=1, out_dir=tmp_path, progress=quiet)
+    train(cfg.replace(total_transitions=total + 2 * n_envs), seed=1, out_dir=tmp_path, resume=True,
+          progress=quiet)
