@@ -6,10 +6,15 @@ A refusal (exit 2) must be exactly one line on stderr, no traceback, naming what
 come before any work (the rows run in a temporary folder; none of them trains). To extend the
 plan, add a row: ``{tmp}`` in an argument is the test's temporary folder, and ``setup`` (the
 optional fourth item) prepares it: ``"file:NAME"`` makes a regular file, ``"dir:NAME"`` a
-folder, ``"link:NAME"`` a symlink to a file outside (which must stay unchanged).
+folder, ``"text:NAME=CONTENT"`` a file holding CONTENT, ``"fifo:NAME"`` a named pipe (which a
+reader would wait on for ever), ``"link:NAME"`` a symlink to a file outside (which must stay
+unchanged). A row the program fails today is a ``pytest.param(..., marks=xfail(strict=True))``
+whose reason says what it does instead.
 """
 import importlib
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -37,6 +42,36 @@ TRAIN = [
     (SMOKE, 2, "evals.csv is a symlink", "link:run/evals.csv"),
     (SMOKE + ["--blas-threads", "0"], 2, "--blas-threads"),
     (SMOKE + ["--save-replay", "sometimes"], 2, "--save-replay"),
+    (SMOKE + ["--set", "env.dt=nan"], 2, "env.dt"),
+    (SMOKE + ["--set", "env.dt=-0.0"], 2, "dt must be > 0"),
+    (SMOKE + ["--set", "batch_size=0"], 2, "batch_size"),
+    (SMOKE + ["--set", "n_envs=1e3"], 2, "n_envs"),
+    (SMOKE + ["--set", "hidden=[]"], 2, "hidden"),
+    (SMOKE + ["--set", "processes=3"], 2, "processes"),
+    (SMOKE + ["--set", "dtype=float16"], 2, "dtype"),
+    (SMOKE + ["--set", "grad_clip=-inf"], 2, "grad_clip"),
+    (SMOKE + ["--set", "lr_end=0"], 2, "lr_end"),
+    (SMOKE + ["--set", "env.leaders=[7]"], 2, "leader 7"),
+    (SMOKE + ["--set", "env.k_nearest=17"], 2, "k_nearest"),
+    (SMOKE + ["--set", "env.link_seed=-1"], 2, "link_seed"),
+    (SMOKE + ["--set", "env.random_min_separation=1000"], 2, "could not place"),
+    (SMOKE + ["--set", "tasks.n_min=1"], 2, "n_min"),
+    (SMOKE + ["--set", "tasks.spacing=[300,90]"], 2, "spacing"),
+    (SMOKE + ["--set", "tasks.sense_noise_max=nan"], 2, "sense_noise_max"),
+    (SMOKE + ["--set", "=0.5"], 2, "unknown field"),
+    (SMOKE + ["--set", "gamma"], 2, "FIELD=VALUE"),
+    (SMOKE + ["--seed", ""], 2, "--seed"),
+    (SMOKE + ["--transitions", "1e3"], 2, "--transitions"),
+    (["--preset", "smoke", "--out", ""], 2, "--out"),
+    (SMOKE + ["--scenario", "{tmp}/d.json"], 2, "d.json", "dir:d.json"),
+    (SMOKE + ["--scenario", "{tmp}/fifo.json"], 2, "fifo.json", "fifo:fifo.json"),
+    (SMOKE, 2, "best.npz exists and is not a regular file", "dir:run/best.npz"),
+    (SMOKE, 2, "refusing to use it as a lock", "link:run/.lock"),
+    (SMOKE, 2, "episodes.csv is a symlink", "link:run/episodes.csv"),
+    pytest.param(SMOKE + ["--blas-threads", "99999999999999999999"], 2, "--blas-threads",
+                 marks=pytest.mark.xfail(strict=True, reason="traceback: ctypes OverflowError in runtime.set_threads")),
+    pytest.param(SMOKE + ["--transitions", "99999999999999999999"], 2, "--transitions",
+                 marks=pytest.mark.xfail(strict=True, reason="the message names '--set: total_transitions', not --transitions")),
 ]
 EVALUATE = [
     (["--episodes", "0"], 2, "--episodes"),
@@ -54,6 +89,37 @@ EVALUATE = [
     (["--controller", "orca", "--scenario", "random", "--episodes", "2", "--steps", "3",
       "--json"], 0, '"success_rate"'),
     (["--checkpoint", "", "--json"], 2, "--checkpoint"),
+    (["--shift", "nan", "0", "0"], 2, "--shift"),
+    (["--shift", "1e308", "0", "0"], 2, "--shift"),
+    (["--shift", "0", "0", "1e308"], 2, "--shift"),
+    (["--reference-velocity", "1e308", "0", "0"], 2, "--reference-velocity"),
+    (["--act-noise", "-1"], 2, "--act-noise"),
+    (["--sense-noise", "1e308"], 2, "--sense-noise"),
+    (["--link-dropout", "1"], 2, "--link-dropout"),
+    (["--switch-every", "-1"], 2, "--switch-every"),
+    (["--episodes", "99999999999999999999"], 2, "--episodes"),
+    (["--steps", "99999999999999999999"], 2, "--steps"),
+    (["--checkpoint", " "], 2, "--checkpoint"),
+    (["--checkpoint", "{tmp}/d.npz"], 2, "d.npz", "dir:d.npz"),
+    (["--scenario", "paper", "--formation", "formation_np/scenarios/line3.json"], 2, "--formation goes with"),
+    (["--scenario", "{tmp}/fifo.json"], 2, "fifo.json", "fifo:fifo.json"),
+    (["--scenario", "{tmp}/nan.json"], 2, "nan.json", 'text:nan.json={"initial_positions": [[0, 0], [1, 1], '
+     '[2, 2], [3, 3]], "offsets": [[NaN, 0], [1, 0], [0, 1], [1, 1]]}'),
+    pytest.param(["--scenario", "{tmp}/dup.json", "--episodes", "1", "--steps", "3", "--json"], 2, "offsets",
+                 'text:dup.json={"initial_positions": [[-2, -2], [2, 2], [-2, 2], [2, -2]], '
+                 '"offsets": [[1.5, 1.5], [-1.5, 1.5], [1.5, -1.5], [-1.5, -1.5]], '
+                 '"offsets": [[9, 9], [-9, 9], [9, -9], [-9, -9]]}',
+                 marks=pytest.mark.xfail(strict=True, reason="a key given twice: the second is used, exit 0")),
+    pytest.param(["--scenario", "{tmp}/big.json"], 2, "big.json",
+                 'text:big.json={"initial_positions": [[-2, -2], [2, 2], [-2, 2], [2, -2]], '
+                 '"offsets": [[1.5, 1.5], [-1.5, 1.5], [1.5, -1.5], [-1.5, -1.5]], "reference": [' + "9" * 5000 + ', 0, 0]}',
+                 marks=pytest.mark.xfail(strict=True, reason="Python's 4300-digit message, naming neither the file nor the key")),
+    pytest.param(["--scenario", ""], 2, "--scenario",
+                 marks=pytest.mark.xfail(strict=True, reason="says 'scenario file . does not exist'")),
+    pytest.param(["--scenario", "random", "--formation", ""], 2, "--formation",
+                 marks=pytest.mark.xfail(strict=True, reason="says 'scenario file . does not exist'")),
+    pytest.param(["--scenario", "random", "--seed", "99999999999999999999999"], 2, "--seed",
+                 marks=pytest.mark.xfail(strict=True, reason="the message names link_seed, an EnvConfig field")),
     # not a row until the lead's fix: today it runs ~100 minutes of rollouts before answering
     # (["--controller", "orca", "--scenario", "hard", "--episodes", "16000"], 2, "bound"),
 ]
@@ -66,6 +132,16 @@ REPRODUCE = [
     (["--fig", "1", "--policy", "nope", "--out", "{tmp}/o"], 2, "--policy"),
     (["--fig", "1", "--out", "{tmp}/o"], 2, "symlink", "link:o/fig1_formation.png"),
     (["--fig", "all", "--out", "{tmp}/o"], 2, "is not a regular file", "dir:o/crossing.gif"),
+    (["--fig", "0", "--out", "{tmp}/o"], 2, "unknown figure '0'"),
+    (["--fig", "", "--out", "{tmp}/o"], 2, "unknown figure ''"),
+    (["--fig", "\uff11", "--out", "{tmp}/o"], 2, "unknown figure"),     # a full-width digit one
+    (["--fig", "2", "--window", "nan", "--out", "{tmp}/o"], 2, "--window"),
+    (["--fig", "7", "--train", "--seed", "-1", "--out", "{tmp}/o"], 2, "--seed"),
+    (["--fig", "7", "--out", "/dev/null"], 2, "is a file"),
+    (["--fig", "7", "--out", "{tmp}/o"], 2, "is not a regular file", "dir:o/fig7_trajectories.png"),
+    (["--fig", "gif", "--out", "{tmp}/o"], 2, "symlink", "link:o/crossing.gif"),
+    pytest.param(["--fig", "2", "--window", "99999999999999999999", "--out", "{tmp}/o"], 2, "--window",
+                 marks=pytest.mark.xfail(strict=True, reason="traceback: OverflowError in plots.moving_average")),
     (["--fig", "1", "--out", "{tmp}/o"], 0, "fig1_formation.png"),
 ]
 ABL = ["--preset", "smoke", "--seeds", "1", "--transitions", "600", "--out", "{tmp}/runs"]
@@ -79,15 +155,33 @@ ABLATION = [
     (ABL + ["--seeds", "0"], 2, "--seeds"),
     (ABL + ["--seeds", "101"], 2, "at most 100"),
     (ABL + ["--jobs", "0"], 2, "--jobs"),
+    (ABL + ["--transitions", "0"], 2, "--transitions"),
+    (ABL + ["--json", "{tmp}/d"], 2, "is a folder", "dir:d"),
+    (ABL + ["--figure", "/proc/x.png"], 2, "--figure's folder"),
+    (ABL[:-1] + ["{tmp}/r2"], 2, "train.log is a symlink", "link:r2/estimated_s0/train.log"),
+    pytest.param(ABL + ["--transitions", "99999999999999999999"], 2, "--transitions",
+                 marks=pytest.mark.xfail(strict=True, reason="passes ablation's check, the trainings start and fail: exit 1")),
     (["--out", "{tmp}/f"], 2, "is a file", "file:f"),
 ]
 STUDY = [
     (["--jobs", "0", "--out", "{tmp}/o"], 2, "--jobs"),
     (["--out", "{tmp}/f"], 2, "is a file", "file:f"),
+    (["--ppo", "{tmp}/missing.json", "--out", "{tmp}/o"], 2, "--ppo"),
+    (["--ppo", "{tmp}/d", "--out", "{tmp}/o"], 2, "--ppo", "dir:d"),
+    (["--jobs", "1.5", "--out", "{tmp}/o"], 2, "--jobs"),
+    (["--out", "/dev/null"], 2, "is a file"),
+    # not rows (each runs ~60 s of rollouts before it answers today): --ppo "" is silently
+    # ignored (exit 0), and a symlink or a folder at OUT/study.md is refused only after the work
     (["--bogus"], 2, "--bogus"),
 ]
 BENCH = [
     (["--bogus"], 2, "--bogus"),
+    (["--learner", "shared", "--agents", "1"], 2, "--agents"),
+    (["--learner", "shared", "--agents", "99999999999999999999"], 2, "--agents"),
+    (["--agents", "nan"], 2, "--agents"),
+    (["--json=1"], 2, "--json"),
+    pytest.param(["--blas-threads", "99999999999999999999"], 2, "--blas-threads",
+                 marks=pytest.mark.xfail(strict=True, reason="traceback: ctypes OverflowError in runtime.set_threads")),
     (["--blas-threads", "0"], 2, "--blas-threads"),
 ]
 PACKAGE = [
@@ -95,11 +189,16 @@ PACKAGE = [
     (["--help"], 0, "python -m formation_np.train"),
     (["bogus"], 2, "unknown command"),
     (["evaluate", "--episodes", "0"], 2, "--episodes"),
+    ([""], 2, "unknown command"),
+    (["--json"], 2, "unknown command"),
+    (["evaluate", "--episodes", "1", "--steps", "3", "--json"], 0, '"success_rate"'),
     (["reproduce", "--fig", "11", "--out", "{tmp}/o"], 2, "unknown figure"),
 ]
 PARALLEL = [
     ([], 2, "not a command"),
     (["x"], 2, "not a command"),
+    (["-1"], 2, "not a command"),
+    (["3", "4"], 2, "not a command"),
     (["99999"], 2, "not an open descriptor"),
 ]
 
@@ -113,7 +212,12 @@ def _rows():
             marks = getattr(row, "marks", ())         # a pytest.param row carries its marks
             values = list(getattr(row, "values", row))
             yield pytest.param(module, *values, *([None] * (4 - len(values))), marks=marks,
-                               id=f"{module}:{' '.join(values[0])[:60]}")
+                               id=f"{module}:{_short(' '.join(values[0]))}")
+
+
+def _short(text: str) -> str:
+    """A row's id: its arguments, the end kept when long (where the rows of a table differ)."""
+    return text if len(text) <= 60 else "..." + text[-57:]
 
 
 def _setup(tmp_path, setup):
@@ -126,6 +230,11 @@ def _setup(tmp_path, setup):
         path.write_text("not what it should be\n")
     elif kind == "dir":
         path.mkdir()
+    elif kind == "text":
+        name, text = name.split("=", 1)
+        (tmp_path / name).write_text(text)
+    elif kind == "fifo":
+        os.mkfifo(path)
     elif kind == "link":
         victim = tmp_path / "victim.txt"
         victim.write_text("precious")
@@ -152,9 +261,57 @@ def test_hostile_input(tmp_path, monkeypatch, capsys, module, argv, code, fragme
         assert len(lines) == 1, err
         assert fragment in lines[0], lines[0]
         assert ".tmp" not in lines[0], lines[0]
-        assert not (tmp_path / "run" / "episodes.csv").exists(), "trained before refusing"
+        log = tmp_path / "run" / "episodes.csv"          # (a row may plant a link or a folder there)
+        assert not (log.is_file() and not log.is_symlink()), "trained before refusing"
         assert not any((tmp_path / "runs").glob("*_s0")), "trained before refusing"
     else:
         assert fragment in out, out[-600:]
     if victim is not None:
         assert victim.read_text() == "precious"
+
+
+
+def _blocked_reading_stdin(pid: int) -> bool:
+    """Whether process ``pid`` sleeps in a read of a pipe (Linux /proc; OSError elsewhere)."""
+    with open(f"/proc/{pid}/wchan") as f:
+        wchan = f.read()
+    with open(f"/proc/{pid}/syscall") as f:
+        call = f.read().split()
+    return "pipe" in wchan or call[:2] == ["0", "0x0"]          # x86-64: read(0, ...)
+
+
+@pytest.mark.xfail(strict=True, reason="run by hand with its stdin open (a terminal), the worker waits "
+                   "for a start message for ever and ignores Ctrl-C and SIGTERM (only Ctrl-D or SIGKILL)")
+def test_the_worker_module_run_by_hand_ends_at_ctrl_c(tmp_path):
+    """``python -m formation_np.parallel 1`` typed in a terminal: stdin stays open and
+    descriptor 1 is open. It must either refuse at once (exit 2, "not a command") or, while it
+    waits for a start message, end at a Ctrl-C (SIGINT) within a few seconds."""
+    import signal
+    import time
+    proc = subprocess.Popen([sys.executable, "-m", "formation_np.parallel", "1"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    try:
+        end = time.monotonic() + 60                  # its start (NumPy's import) on a loaded machine
+        while proc.poll() is None and time.monotonic() < end:
+            try:
+                if _blocked_reading_stdin(proc.pid):
+                    break
+            except (OSError, IndexError):
+                pytest.skip("needs Linux's /proc/PID/wchan and /proc/PID/syscall")
+            time.sleep(0.05)
+        if proc.poll() is None:                      # waiting on its stdin: the user presses Ctrl-C
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=5)                 # not communicate(): that would close its stdin
+            except subprocess.TimeoutExpired:
+                pytest.fail("still waiting on its stdin 5 s after a Ctrl-C")
+            assert b"Traceback" not in proc.stderr.read()
+        else:
+            assert proc.returncode == 2 and b"not a command" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()                              # SIGKILL: the one signal it does not ignore
+        proc.wait()
+        for f in (proc.stdin, proc.stdout, proc.stderr):
+            f.close()
