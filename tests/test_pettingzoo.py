@@ -162,6 +162,14 @@ def _reset(**kw):
     return call
 
 
+def _step(actions):
+    def call(pz):
+        env = pz.parallel_env()
+        env.reset(seed=0)
+        return env.step({a: actions for a in env.agents})
+    return call
+
+
 P = np.array(paper_scenario().initial_positions)
 BAD = [
     (lambda pz: pz.parallel_env(scenario=42), TypeError, "scenario"),
@@ -189,6 +197,42 @@ BAD = [
     (_reset(options={"headings": ["0", "1", "2", "3"]}), TypeError, r"options\['headings'\]"),
     (_reset(options={"headings": np.full(4, 1e300)}), ValueError, r"options\['headings'\].*within"),
     (_reset(options={"headings": np.zeros(5)}), ValueError, r"options\['headings'\].*shape"),
+    (lambda pz: pz.parallel_env(dt=1e-310), ValueError, "dt"),
+    (lambda pz: pz.parallel_env(a_max=1e308), ValueError, "a_max"),
+    (lambda pz: pz.parallel_env(collision_reward=-1e308), ValueError, "collision_reward"),
+    (lambda pz: pz.parallel_env(dt=float("nan")), ValueError, "dt"),
+    (lambda pz: pz.parallel_env(dt="0.2"), TypeError, "dt"),
+    (lambda pz: pz.parallel_env(dt=0.2 + 0j), TypeError, "dt"),
+    (lambda pz: pz.parallel_env(a_max=True), TypeError, "a_max"),
+    (lambda pz: pz.parallel_env(substeps=4.0), TypeError, "substeps"),
+    (lambda pz: pz.parallel_env(max_steps=True), ValueError, "max_steps"),
+    (lambda pz: pz.parallel_env(random_start_prob=float("nan")), ValueError, "random_start_prob"),
+    (lambda pz: pz.parallel_env(leaders="0"), TypeError, "leaders"),
+    (lambda pz: pz.parallel_env(scenario=b"formation_np/scenarios/v5.json"), TypeError, "scenario"),
+    (_reset(seed=float("nan")), TypeError, "seed"),
+    (_reset(seed=[1, 2]), TypeError, "seed"),
+    (_reset(options={"starts": None}), TypeError, r"options\['starts'\]"),
+    (_reset(options={"starts": P[None]}), ValueError, r"options\['starts'\].*shape"),
+    (_reset(options={"starts": np.array([[0, 0], [-0.0, -0.0], [3, 3], [-3, 3]])}), ValueError,
+     r"options\['starts'\].*apart"),
+    (_reset(options={"headings": 0.5}), ValueError, r"options\['headings'\].*shape"),
+    (_reset(options={"headings": [1j] * 4}), TypeError, r"options\['headings'\]"),
+    (_step(np.full(2, np.inf)), ValueError, r"actions\['robot_0'\]"),
+    (_step(np.zeros((1, 2))), ValueError, r"actions\['robot_0'\]"),
+    (_step(0.5), ValueError, r"actions\['robot_0'\]"),
+    (lambda pz: pz.parallel_env().observation_space(0), ValueError, "agent"),
+    pytest.param(_step(np.array(["0.5", "0.5"])), TypeError, r"actions\['robot_0'\]",
+                 marks=pytest.mark.xfail(strict=True, reason="numeric strings are accepted as actions")),
+    pytest.param(_step(np.array(["abc", "0.5"])), TypeError, r"actions\['robot_0'\]",
+                 marks=pytest.mark.xfail(strict=True, reason="NumPy's 'could not convert string to float'")),
+    pytest.param(_step(np.array([0.5 + 7j, 0.5])), TypeError, r"actions\['robot_0'\]",
+                 marks=pytest.mark.xfail(strict=True, reason="a ComplexWarning; the imaginary part is dropped")),
+    pytest.param(_step(np.array([True, False])), TypeError, r"actions\['robot_0'\]",
+                 marks=pytest.mark.xfail(strict=True, reason="bool actions are taken as 1 and 0")),
+    pytest.param(lambda pz: pz.parallel_env().state(), RuntimeError, "reset",
+                 marks=pytest.mark.xfail(strict=True, reason="state() before reset() returns an array")),
+    pytest.param(lambda pz: pz.parallel_env(max_steps=2 ** 70), ValueError, "max_steps",
+                 marks=pytest.mark.xfail(strict=True, reason="the message names episode_steps")),
 ]
 
 
