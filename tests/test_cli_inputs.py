@@ -224,15 +224,13 @@ def _setup(tmp_path, setup):
     if setup is None:
         return None
     kind, name = setup.split(":", 1)
+    name, text = name.split("=", 1) if kind == "text" else (name, "not what it should be\n")
     path = tmp_path / name
     path.parent.mkdir(parents=True, exist_ok=True)
-    if kind == "file":
-        path.write_text("not what it should be\n")
+    if kind in ("file", "text"):
+        path.write_text(text)
     elif kind == "dir":
         path.mkdir()
-    elif kind == "text":
-        name, text = name.split("=", 1)
-        (tmp_path / name).write_text(text)
     elif kind == "fifo":
         os.mkfifo(path)
     elif kind == "link":
