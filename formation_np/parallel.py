@@ -64,6 +64,7 @@ import mmap
 import os
 import select
 import signal
+import stat
 import struct
 import subprocess
 import sys
@@ -234,6 +235,10 @@ class ApproxWorker:
         except WorkerError as e:
             self.close()
             raise RuntimeError(str(e)) from None         # (the one-process fallback)
+        except BaseException:      # a stop (SIGTERM, Ctrl-C) while it starts: nothing to keep
+            self._proc.kill()
+            self.close()
+            raise
         if _read(self._in, 5) != b"ready":
             self.close()
             raise RuntimeError("the approximators' worker process did not start "
@@ -480,10 +485,6 @@ class ParallelMADDPG(MADDPG):
 def serve(reply_fd: int) -> int:
     """The worker's loop (``python -m formation_np.parallel FD``): commands on stdin, replies on
     ``FD``. Ends at QUIT or when the main process goes (its stdin closes)."""
-    # a Ctrl-C or SIGTERM is the main process's to handle (it saves and stops); the worker
-    # ends when the main process closes its end of the pipe
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
     keep_freed_memory()          # as the CLIs do: freed activations are reused, not re-faulted
     fin = sys.stdin.buffer.raw.fileno() if hasattr(sys.stdin.buffer, "raw") else 0
     line = b""
@@ -492,6 +493,11 @@ def serve(reply_fd: int) -> int:
         if not part:
             return 0
         line += part
+    # from here a Ctrl-C or SIGTERM is the main process's to handle (it saves and stops; the
+    # worker, in a session of its own, gets none from a terminal anyway); the worker ends when
+    # the main process closes its end of the pipe
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
     try:
         spec = json.loads(line)
         cfg = config_from_json(spec["config"])
@@ -559,9 +565,19 @@ def main(argv=None) -> int:
         return 2
     fd = int(argv[0])
     try:
-        os.fstat(fd)
+        mode = os.fstat(fd).st_mode
     except (OSError, OverflowError):
         print(f"{usage}: {argv[0]} is not an open descriptor", file=sys.stderr)
+        return 2
+    # the learner passes a pipe numbered 3 or more, and its commands on a pipe as stdin: with a
+    # terminal there the worker would wait for ever for a start message, deaf to Ctrl-C
+    try:
+        stdin_pipe = stat.S_ISFIFO(os.fstat(0).st_mode)
+    except OSError:
+        stdin_pipe = False
+    if fd <= 2 or not stat.S_ISFIFO(mode) or not stdin_pipe:
+        print(f"{usage}: it needs the learner's pipes (a reply pipe numbered 3 or more, "
+              "commands on a piped stdin)", file=sys.stderr)
         return 2
     try:
         return serve(fd)

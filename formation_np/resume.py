@@ -226,3 +226,16 @@ class StopSignals:
         for sig, old in self._old.items():
             signal.signal(sig, old)
         self._old = {}
+
+
+class StopAtOnce(StopSignals):
+    """Around a whole training, outside its loop (building the learner, starting the worker,
+    taking the output folder's lock): SIGTERM and Ctrl-C raise :class:`TrainingStopped` at once,
+    so that ``finally`` blocks stop the worker and release the lock (by default SIGTERM killed
+    the process there, leaving both behind, and Ctrl-C printed a traceback). Inside, the loop's
+    :class:`StopSignals` takes over and stops after a whole vector step, saving."""
+
+    def _handler(self, signum, frame):
+        raise TrainingStopped(f"{signal.Signals(signum).name}: stopped outside the training loop "
+                              "(before its first step or after its last); nothing saved by this stop",
+                              None, None, signum)

@@ -62,7 +62,7 @@ from formation_np.maddpg import MADDPG, NonFiniteLossError, network_sizes
 from formation_np.overrides import parse_override, parse_value  # noqa: F401
 from formation_np.parallel import ParallelMADDPG, WorkerError
 from formation_np.replay import ReplayBuffer
-from formation_np.resume import (REPLAY_AUTO_BYTES, StopSignals, TrainingStopped,  # noqa: F401
+from formation_np.resume import (REPLAY_AUTO_BYTES, StopAtOnce, StopSignals, TrainingStopped,  # noqa: F401
                                  checkpoint_meta, load_state, replay_decision, resume_file,
                                  save_state)
 from formation_np.scenario import Scenario, load_scenario, paper_scenario
@@ -197,16 +197,17 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
     rng = np.random.default_rng(seed)
     check_bounds(cfg, *_sizes(scenario, cfg))
     env = FormationEnv(scenario, cfg.env, cfg.n_envs)
-    lock = None
-    if out is not None:
-        out = cli.output_dir(out)
-        lock = cli.FolderLock(out).acquire()
-    try:
-        return _train_locked(cfg, scenario, seed, out, resume, progress, progress_every,
-                             save_replay, rng, env)
-    finally:
-        if lock is not None:
-            lock.release()
+    with StopAtOnce():
+        lock = None
+        if out is not None:
+            out = cli.output_dir(out)
+            lock = cli.FolderLock(out).acquire()
+        try:
+            return _train_locked(cfg, scenario, seed, out, resume, progress, progress_every,
+                                 save_replay, rng, env)
+        finally:
+            if lock is not None:
+                lock.release()
 
 
 def _train_locked(cfg, scenario, seed, out, resume, progress, progress_every, save_replay, rng, env):

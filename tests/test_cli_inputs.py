@@ -278,8 +278,6 @@ def _blocked_reading_stdin(pid: int) -> bool:
     return "pipe" in wchan or call[:2] == ["0", "0x0"]          # x86-64: read(0, ...)
 
 
-@pytest.mark.xfail(strict=True, reason="run by hand with its stdin open (a terminal), the worker waits "
-                   "for a start message for ever and ignores Ctrl-C and SIGTERM (only Ctrl-D or SIGKILL)")
 def test_the_worker_module_run_by_hand_ends_at_ctrl_c(tmp_path):
     """``python -m formation_np.parallel 1`` typed in a terminal: stdin stays open and
     descriptor 1 is open. It must either refuse at once (exit 2, "not a command") or, while it

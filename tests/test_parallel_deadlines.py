@@ -178,7 +178,101 @@ def test_the_worker_module_run_by_hand_is_one_line_and_exit_2(argv, fragment):
 
 
 def test_the_worker_module_given_garbage_for_its_start_message_is_one_line_and_exit_2():
-    r = subprocess.run([sys.executable, "-m", "formation_np.parallel", "1"], cwd=ROOT,
-                       input="garbage\n", capture_output=True, text=True, timeout=60)
+    read, write = os.pipe()
+    try:
+        r = subprocess.run([sys.executable, "-m", "formation_np.parallel", str(write)], cwd=ROOT,
+                           input="garbage\n", capture_output=True, text=True, timeout=60,
+                           pass_fds=(write,))
+    finally:
+        os.close(read)
+        os.close(write)
     assert r.returncode == 2, r
     assert "Traceback" not in r.stderr and "start message" in r.stderr
+
+
+@pytest.mark.parametrize("fd", ["0", "1", "2"])
+def test_the_worker_module_on_a_terminal_or_a_standard_stream_does_not_wait(fd):
+    """Run by hand it would wait for ever on stdin for a start message, ignoring Ctrl-C (it
+    ignores SIGINT and SIGTERM, which are the learner's): refused at once unless it has the
+    learner's pipes. A pseudo-terminal on stdin stands for a user's shell."""
+    import pty
+    master, slave = pty.openpty()
+    try:
+        r = subprocess.run([sys.executable, "-m", "formation_np.parallel", fd], cwd=ROOT,
+                           stdin=slave, capture_output=True, text=True, timeout=30)
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert r.returncode == 2, r
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "pipes" in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGINT"])
+def test_a_stop_while_the_worker_starts_ends_the_run_in_one_line_and_kills_the_worker(tmp_path, name):
+    """SIGTERM or Ctrl-C while the worker process starts (here: stopped as soon as it exists, so
+    it never says ready): the run stops within seconds with one line, and no worker is left
+    behind (SIGTERM killed the main process silently, leaving the stopped worker orphaned;
+    Ctrl-C printed a traceback)."""
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "formation_np.train", "--preset", "smoke", "--transitions",
+         "400000", "--out", str(out), "--set", "hidden=[8,8]", "--set", "processes=2"],
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    worker = None
+    try:
+        deadline = time.monotonic() + 60
+        while worker is None:
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "no worker after 60 s"
+            kids = [k for k in _children(proc.pid) if _runs_the_worker(k)]
+            if kids:
+                worker = kids[0]
+                os.kill(worker, signal.SIGSTOP)
+            else:
+                time.sleep(0.002)
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        proc.send_signal(getattr(signal, name))
+        try:
+            rc = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{name} not honoured within 20 s while the worker starts")
+        took = time.monotonic() - t0
+        err = proc.stderr.read()
+        time.sleep(0.2)
+        left = os.path.exists(f"/proc/{worker}") and not _zombie(worker)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+        if worker is not None:
+            try:
+                os.kill(worker, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    assert took < 8.0, took
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert rc in (128 + getattr(signal, name), 4), (rc, err)      # (4: the worker had started)
+    assert not left, "the stopped worker was left behind"
+
+
+def _runs_the_worker(pid: int) -> bool:
+    """The child has exec'd the worker module (stopped between its fork and exec, it would hold
+    the parent inside vfork, where no signal reaches a process: not a case a user can make)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return b"formation_np.parallel" in f.read()
+    except FileNotFoundError:
+        return False
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in "ZX"
+    except FileNotFoundError:
+        return True
