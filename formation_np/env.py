@@ -191,8 +191,14 @@ class FormationEnv:
         self.scenario = paper_scenario() if scenario is None else scenario
         self.config = EnvConfig() if config is None else config
         self.B, self.N = int(n_envs), self.scenario.n_agents
-        self.consensus = Consensus.build(self.N, self.scenario.graph, self.config.leaders,
-                                         self.config.consensus_eps)
+        try:
+            self.consensus = Consensus.build(self.N, self.scenario.graph, self.config.leaders,
+                                             self.config.consensus_eps)
+        except ValueError as e:      # a graph no leader reaches: name the file that gave it
+            if self.scenario.source is None:
+                raise
+            raise ValueError(f"scenario file {self.scenario.source}: 'graph' with leaders "
+                             f"{list(self.config.leaders)}: {e}") from None
         others = [[j for j in range(self.N) if j != i] for i in range(self.N)]
         self.others = np.array(others, dtype=int).reshape(self.N, self.N - 1)
         B, N = self.B, self.N

@@ -14,6 +14,8 @@ any N >= 2, in a JSON file::
 from __future__ import annotations
 
 import json
+import os
+import stat
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -53,6 +55,9 @@ class Scenario:
     graph : "ring" | "complete" | "path" | edge list, the communication graph G
     safe_distance : d_i of Eq. (16), m
     v_max : speed limit (17), m/s
+    source : the scenario file it was read from (:func:`load_scenario`), for error messages
+        that must name the file (a graph no leader reaches is found only when the world is
+        built); None for a scenario made in code. Not compared.
     """
     initial_positions: np.ndarray = field(default_factory=lambda: np.array(PAPER_STARTS))
     offsets: np.ndarray = field(default_factory=lambda: np.array(PAPER_OFFSETS))
@@ -62,6 +67,7 @@ class Scenario:
     graph: object = "ring"
     safe_distance: float = 0.6
     v_max: float = 1.0
+    source: str | None = field(default=None, compare=False)
 
     def __post_init__(self):
         p = np.asarray(self.initial_positions, float)
@@ -147,20 +153,20 @@ def paper_scenario() -> Scenario:
 
 
 def load_scenario(path) -> Scenario:
-    """Read a scenario JSON file (see the module docstring); errors name the offending key."""
+    """Read a scenario JSON file (see the module docstring); errors name the file and the
+    offending key. The file must be a regular file of at most MAX_FILE_BYTES (a FIFO or a
+    device is refused without reading it), each key given once (JSON allows a repeated key and
+    keeps the last; a scenario refuses it, since one of the two values would be ignored)."""
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"scenario file {path} does not exist")
-    if path.stat().st_size > MAX_FILE_BYTES:
-        raise ValueError(f"scenario file {path} is larger than {MAX_FILE_BYTES} bytes (scenario.MAX_FILE_BYTES)")
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        data = json.loads(_read_regular_file(path), object_pairs_hook=_once_each,
+                          parse_int=_int_or_digits)
+    except _Refused as e:
+        raise ValueError(f"scenario file {path}: {e}") from None
+    except json.JSONDecodeError as e:
         raise ValueError(f"scenario file {path} is not valid JSON: {e}") from None
     except RecursionError:
         raise ValueError(f"scenario file {path} is nested too deeply") from None
-    except OSError as e:
-        raise ValueError(f"scenario file {path} cannot be read ({e.strerror or e})") from None
     if not isinstance(data, dict):
         raise ValueError(f"scenario file {path} must hold a JSON object with keys {sorted(_KEYS)}")
     unknown = set(data) - _KEYS
@@ -192,9 +198,87 @@ def load_scenario(path) -> Scenario:
                                  f"{json.dumps(value)[:80]}") from None
         kwargs[key] = value
     try:
-        return Scenario(**kwargs)
+        return Scenario(**kwargs, source=str(path))
     except (ValueError, TypeError) as e:
         raise ValueError(f"scenario file {path}: {e}") from None
+
+
+class _Refused(ValueError):
+    """A scenario file's JSON that parses but cannot be a scenario (the message names the key)."""
+
+
+class _Digits:
+    """An integer literal too long for Python's int (its digit limit, 4300 by default)."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+
+def _int_or_digits(text: str):
+    """json's parse_int: the integer, or a _Digits marker that _once_each reports with its key
+    (Python's own error would name neither the file nor the key)."""
+    try:
+        return int(text)
+    except ValueError:
+        return _Digits(len(text.lstrip("-")))
+
+
+def _once_each(pairs: list) -> dict:
+    """json's object_pairs_hook: the object as a dict, refusing a key given twice or a value
+    holding an integer too long to read."""
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise _Refused(f"key {key!r} is given twice (JSON would silently keep the last); give it once")
+        out[key] = value
+        stack = [value]
+        while stack:                           # lists only: an inner object was checked by its own call
+            v = stack.pop()
+            if isinstance(v, _Digits):
+                raise _Refused(f"{key!r} holds an integer of {v.n} digits, beyond every bound of a "
+                               f"scenario (coordinates within +-{MAX_COORD:g} m)")
+            if isinstance(v, list):
+                stack.extend(v)
+    return out
+
+
+def _read_regular_file(path: Path) -> str:
+    """The text of the regular file ``path`` (UTF-8), at most MAX_FILE_BYTES. Opened without
+    blocking, so a FIFO or a device is refused, not read (nor waited on)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except (FileNotFoundError, NotADirectoryError, ValueError):     # ValueError: a NUL in the path
+        raise ValueError(f"scenario file {path} does not exist") from None
+    except IsADirectoryError:
+        raise ValueError(f"scenario file {path} is not a regular file (a directory)") from None
+    except OSError as e:
+        raise ValueError(f"scenario file {path} cannot be read ({e.strerror or e})") from None
+    too_big = ValueError(f"scenario file {path} is larger than {MAX_FILE_BYTES} bytes (scenario.MAX_FILE_BYTES)")
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                    else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a socket")
+            raise ValueError(f"scenario file {path} is not a regular file ({kind})")
+        if st.st_size > MAX_FILE_BYTES:
+            raise too_big
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:                 # bounded even if the file grows meanwhile
+            chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as e:
+        raise ValueError(f"scenario file {path} cannot be read ({e.strerror or e})") from None
+    finally:
+        os.close(fd)
+    if size > MAX_FILE_BYTES:
+        raise too_big
+    try:
+        return b"".join(chunks).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"scenario file {path} is not valid JSON: {e}") from None
 
 
 def _numbers_only(x, depth: int = 0) -> bool:

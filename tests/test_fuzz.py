@@ -62,7 +62,8 @@ BAD_GRAPHS = st.one_of(st.sampled_from([[0, 1], [[None, 1]], [[0, 1.5]], [[0, 0]
 def hostile_scenarios(draw):
     d = json.loads(json.dumps(BASE))
     kind = draw(st.sampled_from(["number", "coincident_start", "close_start", "coincident_target",
-                                 "graph", "missing", "unknown", "shape", "not_object", "safe", "deep"]))
+                                 "graph", "missing", "unknown", "shape", "not_object", "safe", "deep",
+                                 "repeated_key", "long_integer"]))
     i, j = draw(st.permutations(range(4)))[:2]
     key = draw(st.sampled_from(["initial_positions", "offsets"]))
     if kind == "number":
@@ -85,6 +86,13 @@ def hostile_scenarios(draw):
         d[key] = draw(st.sampled_from([d[key][:3], d[key] + [[0.0, 9.0]], [[1.0, 2.0, 3.0]] * 4, [1.0] * 8, [], [[]]]))
     elif kind == "not_object":
         return json.dumps(draw(st.sampled_from([[], 1, "x", None, [BASE]])))
+    elif kind == "repeated_key":         # JSON keeps the last of a repeated key; a scenario refuses it
+        again = draw(st.sampled_from(sorted(d)))
+        return json.dumps(d)[:-1] + f', "{again}": ' + json.dumps(d[again]) + "}"
+    elif kind == "long_integer":         # beyond Python's int digit limit (4300)
+        text = json.dumps(d)
+        at = text.index(json.dumps(d[key][i][0]))
+        return text[:at] + "9" * draw(st.integers(4301, 20000)) + text[at + len(json.dumps(d[key][i][0])):]
     elif kind == "safe":
         d["safe_distance"] = draw(st.sampled_from([0, -1, "0.6", True, None, 1e300, [0.6]]))
     else:
