@@ -61,8 +61,8 @@ except ImportError:                      # one clear line, no chained traceback
 import numpy as np
 
 from formation_np.env import FormationEnv, nearest_distances
-from formation_np.vector import (checked_options, checked_scenario, checked_seed, new_generator,
-                                 observation_bounds, start_state, world_config)
+from formation_np.vector import (checked_actions, checked_options, checked_scenario, checked_seed,
+                                 new_generator, observation_bounds, start_state, world_config)
 
 RENDER_MODES = ("rgb_array",)
 #: the world of ``parallel_env()`` when no preset is named: the paper's (``formation_np.config``)
@@ -141,6 +141,8 @@ class FormationParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """The global state for centralised critics, (N O,) float32: the observations of
         robot_0 .. robot_{N-1} joined, the observation part of MADDPG's critic input, Eq. (9)."""
+        if self._history is None:
+            raise RuntimeError("call reset() before state()")
         return self.world.observe()[0].astype(np.float32).reshape(-1)
 
     # ---- reset and step -------------------------------------------------------------------
@@ -177,8 +179,8 @@ class FormationParallelEnv(ParallelEnv):
         return self._per_agent(obs[0]), self._infos(nearest, np.zeros(N, bool))
 
     def step(self, actions: dict):
-        """One control step of ``dt`` s. ``actions``: agent -> (2,) in [-1, 1] for every live
-        agent. Returns (observations, rewards, terminations, truncations, infos), dicts keyed
+        """One control step of ``dt`` s. ``actions``: agent -> (2,) real numbers (int or float,
+        not bool, complex or str) in [-1, 1] for every live agent. Returns (observations, rewards, terminations, truncations, infos), dicts keyed
         by the agents alive before the step (module docstring: how an episode ends)."""
         if not self.agents:
             raise RuntimeError("the episode is over (no agents left): call reset() first")
@@ -190,11 +192,8 @@ class FormationParallelEnv(ParallelEnv):
             raise ValueError(f"actions must have one entry for each of {self.agents}; "
                              f"missing {missing}, unknown {extra}")
         a = np.zeros((1, self.world.N, 2))
-        for agent in self.agents:
-            u = np.asarray(actions[agent], float)
-            if u.shape != (2,) or not np.all(np.isfinite(u)):
-                raise ValueError(f"actions[{agent!r}] must be a finite (2,) array in [-1, 1], got {u!r}")
-            a[0, self._index[agent]] = u
+        for agent in self.agents:           # the vector adapter's checks: no strings, bools, complex
+            a[0, self._index[agent]] = checked_actions(actions[agent], f"actions[{agent!r}]", (2,), "(2,)")
         obs, reward, terminal, ended, info = self.world.step(a)
         nearest, collided = info["nearest"][0], info["collided"][0]
         live = self.agents

@@ -46,7 +46,7 @@ name overrides the preset's. Resets draw a random start with probability
 
 This module also holds the argument checks the PettingZoo adapter (``formation_np.pettingzoo``)
 shares: :func:`world_config`, :func:`checked_scenario`, :func:`checked_seed`,
-:func:`checked_options`, :func:`start_state`, :func:`observation_bounds`.
+:func:`checked_options`, :func:`start_state`, :func:`checked_actions`, :func:`observation_bounds`.
 
 Gymnasium is optional: importing ``formation_np`` never imports it, and this module fails with
 one line saying what to install when it is missing.
@@ -68,7 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_np.config import PRESETS, ROBOTS, EnvConfig
+from formation_np.config import ENV_RANGES, PRESETS, ROBOTS, EnvConfig
 from formation_np.env import FormationEnv, nearest_distances, observation_slices, pair_distances
 from formation_np.scenario import (MAX_COORD, MIN_START_SEPARATION, Scenario, load_scenario,
                                    paper_scenario)
@@ -100,10 +100,12 @@ def world_config(preset: str, robot: str | None = None, max_steps: int | None = 
     if max_steps is not None and steps is not None and steps != max_steps:
         raise ValueError(f"max_steps ({max_steps!r}) and episode_steps ({steps!r}) are the "
                          "same time limit: give one of them")
+    name = "max_steps" if max_steps is not None else "episode_steps"
     steps = max_steps if max_steps is not None else steps
     if steps is not None:
-        if isinstance(steps, bool) or not isinstance(steps, Integral) or steps < 1:
-            raise ValueError(f"max_steps must be a positive integer (control steps), got {steps!r}"[:300])
+        lo, hi = ENV_RANGES["episode_steps"]                 # EnvConfig's bound, named as given
+        if isinstance(steps, bool) or not isinstance(steps, Integral) or not lo <= steps <= hi:
+            raise ValueError(f"{name} must be an integer in [{lo}, {hi}] (control steps), got {steps!r}"[:300])
         env_settings["episode_steps"] = int(steps)
     if robot is not None:
         env_settings["robot"] = robot
@@ -180,6 +182,20 @@ def _real_array(x, name: str, shape: tuple, unit: str) -> np.ndarray:
     if a.size and np.abs(a).max() > MAX_COORD:
         raise ValueError(f"{name} must lie within +-{MAX_COORD:g} {unit} (scenario.MAX_COORD), "
                          f"got {np.abs(a).max():.3g}")
+    return a
+
+
+def checked_actions(actions, name: str, shape: tuple, shape_text: str) -> np.ndarray:
+    """``actions`` as an array of ``shape`` holding real, finite numbers (ints or floats; not
+    bools, complex numbers or strings, which NumPy would cast silently). ``name`` is the
+    parameter in the messages, ``shape_text`` the shape as the message spells it."""
+    a = np.asarray(actions)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape_text}, got {a.shape}")
+    if a.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must hold real numbers, got dtype {a.dtype}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite numbers in [-1, 1] (NaN or inf given)")
     return a
 
 
@@ -317,14 +333,8 @@ class FormationVectorEnv(VectorEnv):
         (NEXT_STEP autoreset: its robots' actions are ignored, rewards 0, flags False)."""
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions)
-        if a.shape != (self.num_envs, 2):
-            raise ValueError(f"actions must have shape (num_envs, 2) = ({self.num_envs}, 2), "
-                             f"got {a.shape}")
-        if a.dtype.kind not in "iuf":
-            raise TypeError(f"actions must hold real numbers, got dtype {a.dtype}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError("actions must be finite numbers in [-1, 1] (NaN or inf given)")
+        a = checked_actions(actions, "actions", (self.num_envs, 2),
+                            f"(num_envs, 2) = ({self.num_envs}, 2)")
         W, N = self.num_worlds, self.n_agents
         obs, reward, terminal, ended, info = self.world.step(a.reshape(W, N, 2))
         nearest, collided = info["nearest"], info["collided"]

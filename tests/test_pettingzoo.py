@@ -162,6 +162,15 @@ def _reset(**kw):
     return call
 
 
+def _step(bad_action):
+    """A step in which robot_1 gives ``bad_action`` and the others a valid one."""
+    def call(pz):
+        env = pz.parallel_env()
+        env.reset(seed=0)
+        return env.step({a: bad_action if a == "robot_1" else np.zeros(2) for a in env.agents})
+    return call
+
+
 P = np.array(paper_scenario().initial_positions)
 BAD = [
     (lambda pz: pz.parallel_env(scenario=42), TypeError, "scenario"),
@@ -189,6 +198,15 @@ BAD = [
     (_reset(options={"headings": ["0", "1", "2", "3"]}), TypeError, r"options\['headings'\]"),
     (_reset(options={"headings": np.full(4, 1e300)}), ValueError, r"options\['headings'\].*within"),
     (_reset(options={"headings": np.zeros(5)}), ValueError, r"options\['headings'\].*shape"),
+    (lambda pz: pz.parallel_env(max_steps=2 ** 70), ValueError, r"max_steps must be an integer in \[1, 100000\]"),
+    (lambda pz: pz.parallel_env(episode_steps=0), ValueError, r"episode_steps must be an integer in \[1, 100000\]"),
+    (_step(["0", "0"]), TypeError, r"actions\['robot_1'\] must hold real numbers, got dtype <U1"),
+    (_step("abc"), ValueError, r"actions\['robot_1'\] must have shape \(2,\)"),
+    (_step(["abc", "1"]), TypeError, r"actions\['robot_1'\] must hold real numbers"),
+    (_step(np.array([0.5 + 1j, 0.0])), TypeError, r"actions\['robot_1'\] must hold real numbers, got dtype complex"),
+    (_step([True, False]), TypeError, r"actions\['robot_1'\] must hold real numbers, got dtype bool"),
+    (_step([np.inf, 0.0]), ValueError, r"actions\['robot_1'\] must be finite"),
+    (lambda pz: pz.parallel_env().state(), RuntimeError, r"call reset\(\) before state\(\)"),
 ]
 
 
