@@ -140,34 +140,44 @@ def close_pair(rng: np.random.Generator, p: np.ndarray, half_width: float, max_t
     return p
 
 
-def observation_map(n_agents: int, observation: str = "neighbours", robot: str = "unicycle") -> np.ndarray:
-    """The linear part of the observation (the module docstring's table without the rotation).
+def observation_terms(n_agents: int, observation: str = "neighbours", robot: str = "unicycle"):
+    """The linear part of the observation (the module docstring's table without the rotation),
+    as the two states each entry subtracts.
 
-    Every planar entry k of robot i's observation is a fixed combination of the robots' planar
-    states, e_ik = sum_{f, j} L[i, k, f, j] s_fj, with the states f = (p, vel, q, p^d, c_xy) of
-    robots j. Returns L as (N P, 5 N): row i P + k, column f N + j; P planar entries a robot.
-    The unicycle's heading entries (cos, sin) are not planar and not included.
+    Every planar entry k of robot i's observation is one state minus another, or one state:
+    e_ik = S[plus[i P + k]] - S[minus[i P + k]], with S the robots' planar states stacked as
+    rows f N + j (f = p, vel, q, p^d, c_xy; robot j) and one zero row 5 N appended (the
+    "minus" of an entry that subtracts nothing). Returns (plus, minus), (N P,) int each; P
+    planar entries a robot. O(N^2) numbers, where the dense map (:func:`observation_map`) has
+    O(N^3). The unicycle's heading entries (cos, sin) are not planar and not included.
     """
     N = n_agents
-    P_, V, Q, D, C = range(5)
-    rows = []
-    for i in range(N):
-        e = lambda f, j, w=1.0: (f, j, w)
-        if observation == "neighbours":
-            ent = [[e(Q, i)], [e(D, i), e(P_, i, -1.0)]]
-            others = [j for j in range(N) if j != i]
-            ent += [[e(P_, j), e(P_, i, -1.0)] for j in others]
-            ent += [[e(V, j), e(V, i, -1.0)] for j in others]
-        else:
-            ent = [[e(P_, i), e(C, i, -1.0)], [e(Q, i)], [e(D, i), e(P_, i, -1.0)]]
-        if observes(robot, "vel"):
-            ent.append([e(V, i)])
-        for terms in ent:
-            row = np.zeros(5 * N)
-            for f, j, w in terms:
-                row[f * N + j] += w
-            rows.append(row)
-    return np.array(rows)
+    P_, V, Q, D, C = (f * N for f in range(5))        # the first row of each state in S
+    Z = 5 * N                                          # the zero row
+    i = np.arange(N)[:, None]                          # (N, 1): robot i's rows
+    if observation == "neighbours":
+        k = np.arange(N - 1)[None]
+        others = k + (k >= i)                          # (N, N - 1): the others j != i, in index order
+        terms = [(Q + i, Z), (D + i, P_ + i), (P_ + others, P_ + i), (V + others, V + i)]
+    else:
+        terms = [(P_ + i, C + i), (Q + i, Z), (D + i, P_ + i)]
+    if observes(robot, "vel"):
+        terms.append((V + i, Z))
+    pairs = [np.broadcast_arrays(plus, minus, i)[:2] for plus, minus in terms]   # (N, width) each
+    return tuple(np.concatenate([pm[s] for pm in pairs], axis=1).reshape(-1) for s in (0, 1))
+
+
+def observation_map(n_agents: int, observation: str = "neighbours", robot: str = "unicycle") -> np.ndarray:
+    """:func:`observation_terms` as a dense matrix L, (N P, 5 N): e_ik = sum_{f, j} L[i P + k,
+    f N + j] s_fj, +1 on the state an entry adds and -1 on the one it subtracts. For reading
+    (chapter 08 prints it) and small N only: it holds 10 N^3 numbers (2.7 GB at N = 256);
+    :meth:`FormationEnv.observe` gathers the two states of each entry instead."""
+    plus, minus = observation_terms(n_agents, observation, robot)
+    rows = np.arange(len(plus))
+    L = np.zeros((len(plus), 5 * n_agents + 1))
+    L[rows, plus] = 1.0
+    L[rows, minus] -= 1.0
+    return L[:, :-1].copy()
 
 
 class FormationEnv:
@@ -227,8 +237,8 @@ class FormationEnv:
         self._edge_parity = [adjacency(N, edges[k::2]) for k in (0, 1)]
         self.prev_nearest = np.zeros((B, N))
         self.prev_err = np.zeros((B, N))   # ||p^d_i - p_i|| before the step (progress reward)
-        self._obs_map = (observation_map(N, self.config.observation, self.config.robot)
-                         if self.config.observation != "local" else None)
+        self._obs_terms = (observation_terms(N, self.config.observation, self.config.robot)
+                           if self.config.observation != "local" else None)
         self._obs_dim = self.obs_dim
         self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
         self._set_frame()
@@ -468,9 +478,11 @@ class FormationEnv:
     def observe(self) -> np.ndarray:
         """Observations (B, N, O) of the current state; see the table in the module docstring.
 
-        The planar entries are one matrix product of :func:`observation_map` with the stacked
-        states, for x and y apart, rotated by -theta_ci: (x, y) -> (c x + s y, c y - s x). The
-        work runs on (N, P, B) blocks, whose long last axis suits NumPy."""
+        The planar entries are differences of the stacked states, picked by
+        :func:`observation_terms` (the product with :func:`observation_map`, without its
+        zeros: the same numbers, in O(N^2) memory), for x and y together, rotated by
+        -theta_ci: (x, y) -> (c x + s y, c y - s x). The work runs on (N, P, B) blocks, whose
+        long last axis suits NumPy."""
         return self._observe(slice(None))
 
     def _observe(self, idx) -> np.ndarray:
@@ -480,11 +492,11 @@ class FormationEnv:
         N = self.N
         p = self.p[idx]
         B = len(p)
-        S = np.empty((2, 5 * N, B))                                       # (x | y, f N + j, B)
+        S = np.empty((2, 5 * N + 1, B))                                   # (x | y, f N + j, B)
         for f, a in enumerate((p, self.vel[idx], self.q[idx], self.p_des[idx], self.est[idx, :, :2])):
             S[:, f * N:(f + 1) * N] = a.transpose(2, 1, 0)
-        X = (self._obs_map @ S[0]).reshape(N, -1, B)                      # world frame (N, P, B)
-        Y = (self._obs_map @ S[1]).reshape(N, -1, B)
+        S[:, 5 * N] = 0.0                                                 # observation_terms' zero row
+        X, Y = self._planar(S).reshape(2, N, -1, B)                       # world frame (N, P, B) each
         cf, sf = self._frame[0][idx], self._frame[1][idx]
         c, s = (np.ascontiguousarray(a.T)[:, None] for a in (cf, sf))     # (N, 1, B)
         obs = np.empty((B, N, self._obs_dim))
@@ -496,6 +508,12 @@ class FormationEnv:
             obs[..., P2] = ch * cf + sh * sf                               # cos(theta_i - theta_ci)
             obs[..., P2 + 1] = sh * cf - ch * sf                           # sin(theta_i - theta_ci)
         return obs
+
+    def _planar(self, S: np.ndarray) -> np.ndarray:
+        """The planar entries (2, N P, B) in the world frame from the stacked states S
+        (2, 5 N + 1, B): one subtraction of two gathered rows per entry."""
+        plus, minus = self._obs_terms
+        return S.take(plus, axis=1) - S.take(minus, axis=1)
 
     # ---- the resumable state --------------------------------------------------------------
     #: every array that changes while the environments run, one row per environment (the

@@ -7,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv
+from formation_np.env import FormationEnv, observation_map
 from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions
 
 RNG = lambda s=0: np.random.default_rng(s)
@@ -487,3 +487,60 @@ def test_switching_graph_uses_its_even_then_its_odd_edges():
         np.testing.assert_array_equal(links * (1 - phase), 0.0)
         working = (links * phase).sum() / (phase.sum() * links.shape[1])  # share of the phase's links
         assert working == 1.0 if p == 0 else 0.55 < working < 0.85, working
+
+
+def grid_scenario(n: int) -> Scenario:
+    """n robots on a square grid, 2 m apart, to reach the same grid at 1 m."""
+    side = int(np.ceil(np.sqrt(n)))
+    g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n].astype(float)
+    return Scenario(initial_positions=2.0 * g, offsets=1.0 * g)
+
+
+@pytest.mark.parametrize("n", range(3, 9))
+def test_observation_gathers_exactly_what_the_dense_observation_map_gives(n):
+    """observe() picks the two states of each entry (observation_terms) instead of the product
+    with the dense (N P, 5 N) map: every robot type and observation, the same floats."""
+    rng = RNG(n)
+    for robot in ("point", "unicycle"):
+        for observation in ("neighbours", "paper"):
+            env = FormationEnv(grid_scenario(n), EnvConfig(robot=robot, observation=observation), n_envs=3)
+            env.reset(rng, random_prob=0.0)
+            env.est = env.est + rng.uniform(-1, 1, env.est.shape) * [0.5, 0.5, 3.0]   # turned frames
+            env._set_frame()
+            for _ in range(3):
+                env.step(rng.uniform(-1, 1, (3, n, 2)))
+            gathered = env.observe()
+            L = observation_map(n, observation, robot)
+            env._planar = lambda S: L @ S[:, :-1]          # the dense product, the zero row dropped
+            dense = env.observe()
+            assert np.count_nonzero(dense) > dense.size // 2          # not a world at rest
+            np.testing.assert_array_equal(gathered, dense)
+            # and the table itself, for any N: with unturned frames (theta_ci = 0) no rotation
+            del env._planar
+            env.est[..., 2] = 0.0
+            env._set_frame()
+            obs, sl, p, v = env.observe(), env.obs_slices(), env.p, env.vel
+            for i in range(n):
+                others = [j for j in range(n) if j != i]
+                want = {"q": env.q[:, i], "error": env.desired()[:, i] - p[:, i],
+                        "rel_pos": p[:, others] - p[:, i:i + 1], "rel_vel": v[:, others] - v[:, i:i + 1],
+                        "pos": p[:, i] - env.est[:, i, :2], "vel": v[:, i]}
+                for name, x in want.items():
+                    if name in sl:
+                        np.testing.assert_array_equal(obs[:, i, sl[name]], x.reshape(3, -1), err_msg=name)
+
+
+def test_a_world_of_max_robots_robots_takes_megabytes_not_gigabytes():
+    """The neighbours observation of N robots has O(N^2) numbers; the world's own memory must
+    be of that order, not the O(N^3) of a dense observation map (160 MiB at N = 128)."""
+    import tracemalloc
+    n = 128
+    tracemalloc.start()
+    try:
+        env = FormationEnv(grid_scenario(n), EnvConfig(robot="unicycle"), n_envs=1)
+        env.reset(RNG(), random_prob=0.0)
+        env.step(np.zeros((1, n, 2)))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert env.obs_dim == 4 * n + 4 and peak < 16 * 2 ** 20, peak / 2 ** 20
