@@ -140,7 +140,8 @@ class FormationParallelEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """The global state for centralised critics, (N O,) float32: the observations of
-        robot_0 .. robot_{N-1} joined, the observation part of MADDPG's critic input, Eq. (9)."""
+        robot_0 .. robot_{N-1} joined, the observation part of MADDPG's critic input, Eq. (9).
+        RuntimeError before the first ``reset()`` (there is no state yet)."""
         if self._history is None:
             raise RuntimeError("call reset() before state()")
         return self.world.observe()[0].astype(np.float32).reshape(-1)
