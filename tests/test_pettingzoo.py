@@ -162,11 +162,12 @@ def _reset(**kw):
     return call
 
 
-def _step(actions):
+def _step(bad_action, robot=None):
+    """A step in which every robot (or only ``robot``; the others a valid one) gives ``bad_action``."""
     def call(pz):
         env = pz.parallel_env()
         env.reset(seed=0)
-        return env.step({a: actions for a in env.agents})
+        return env.step({a: bad_action if robot in (None, a) else np.zeros(2) for a in env.agents})
     return call
 
 
@@ -221,18 +222,21 @@ BAD = [
     (_step(np.zeros((1, 2))), ValueError, r"actions\['robot_0'\]"),
     (_step(0.5), ValueError, r"actions\['robot_0'\]"),
     (lambda pz: pz.parallel_env().observation_space(0), ValueError, "agent"),
-    pytest.param(_step(np.array(["0.5", "0.5"])), TypeError, r"actions\['robot_0'\]",
-                 marks=pytest.mark.xfail(strict=True, reason="numeric strings are accepted as actions")),
-    pytest.param(_step(np.array(["abc", "0.5"])), TypeError, r"actions\['robot_0'\]",
-                 marks=pytest.mark.xfail(strict=True, reason="NumPy's 'could not convert string to float'")),
-    pytest.param(_step(np.array([0.5 + 7j, 0.5])), TypeError, r"actions\['robot_0'\]",
-                 marks=pytest.mark.xfail(strict=True, reason="a ComplexWarning; the imaginary part is dropped")),
-    pytest.param(_step(np.array([True, False])), TypeError, r"actions\['robot_0'\]",
-                 marks=pytest.mark.xfail(strict=True, reason="bool actions are taken as 1 and 0")),
-    pytest.param(lambda pz: pz.parallel_env().state(), RuntimeError, "reset",
-                 marks=pytest.mark.xfail(strict=True, reason="state() before reset() returns an array")),
-    pytest.param(lambda pz: pz.parallel_env(max_steps=2 ** 70), ValueError, "max_steps",
-                 marks=pytest.mark.xfail(strict=True, reason="the message names episode_steps")),
+    (_step(np.array(["0.5", "0.5"])), TypeError, r"actions\['robot_0'\]"),
+    (_step(np.array(["abc", "0.5"])), TypeError, r"actions\['robot_0'\]"),
+    (_step(np.array([0.5 + 7j, 0.5])), TypeError, r"actions\['robot_0'\]"),
+    (_step(np.array([True, False])), TypeError, r"actions\['robot_0'\]"),
+    (lambda pz: pz.parallel_env().state(), RuntimeError, "reset"),
+    (lambda pz: pz.parallel_env(max_steps=2 ** 70), ValueError, "max_steps"),
+    (lambda pz: pz.parallel_env(max_steps=2 ** 70), ValueError, r"max_steps must be an integer in \[1, 100000\]"),
+    (lambda pz: pz.parallel_env(episode_steps=0), ValueError, r"episode_steps must be an integer in \[1, 100000\]"),
+    (_step(["0", "0"], "robot_1"), TypeError, r"actions\['robot_1'\] must hold real numbers, got dtype <U1"),
+    (_step("abc", "robot_1"), ValueError, r"actions\['robot_1'\] must have shape \(2,\)"),
+    (_step(["abc", "1"], "robot_1"), TypeError, r"actions\['robot_1'\] must hold real numbers"),
+    (_step(np.array([0.5 + 1j, 0.0]), "robot_1"), TypeError, r"actions\['robot_1'\] must hold real numbers, got dtype complex"),
+    (_step([True, False], "robot_1"), TypeError, r"actions\['robot_1'\] must hold real numbers, got dtype bool"),
+    (_step([np.inf, 0.0], "robot_1"), ValueError, r"actions\['robot_1'\] must be finite"),
+    (lambda pz: pz.parallel_env().state(), RuntimeError, r"call reset\(\) before state\(\)"),
 ]
 
 
