@@ -72,7 +72,9 @@ def test_local_observation_is_invariant_to_renumbering(n, seed):
     """Renumbering the robots (their starts, headings and offsets) permutes the rows of the
     observation and changes nothing else, at the start and after steps."""
     rng = np.random.default_rng(seed)
-    p = rng.uniform(-3, 3, (n, 2)) + 2.0 * np.arange(n)[:, None]
+    # x at least 1 m apart: a valid start for every draw (starts closer than a scenario allows
+    # were drawn now and then, and the test failed on them)
+    p = np.stack([2.0 * np.arange(n) + rng.uniform(-0.5, 0.5, n), rng.uniform(-3, 3, n)], 1)
     f = 1.5 * np.stack([np.arange(n), np.zeros(n)], 1)
     th = rng.uniform(-np.pi, np.pi, n)
     perm = rng.permutation(n)
