@@ -100,9 +100,11 @@ print(env_module.__doc__[env_module.__doc__.index("Observation of robot i"):])
 
 # %% [markdown]
 # Every planar entry of the table is a fixed combination of the robots' planar states
-# $(p, v, q, p^d, c)$ — "$p_j - p_i$" is $+1$ on $p_j$ and $-1$ on $p_i$ — so `observe()` is one
-# matrix product of `observation_map` with the stacked states of all $B$ environments, then the
-# rotation into each robot's frame. Robot 0's rows for the paper's four robots:
+# $(p, v, q, p^d, c)$ — "$p_j - p_i$" is $+1$ on $p_j$ and $-1$ on $p_i$. `observe()` gathers,
+# for every entry, the two states it subtracts (`observation_terms`: O(N²) numbers), for all $B$
+# environments at once, then rotates into each robot's frame. Written as a matrix, the same
+# combinations are `observation_map` (O(N³) numbers: the product with it was the observation
+# until 256-robot worlds needed gigabytes for it). Robot 0's rows for the paper's four robots:
 
 # %%
 from formation_np.env import observation_map
