@@ -77,8 +77,12 @@ class CsvLog:
     def _cut_back(self, resume_at: int) -> None:
         if self.path.is_symlink():
             raise ValueError(f"{self.path} is a symlink; refusing to write through it (remove it)")
-        with open(self.path, newline="") as f:
-            lines = list(csv.reader(f))
+        try:
+            with open(self.path, newline="") as f:
+                lines = list(csv.reader(f))
+        except (UnicodeDecodeError, csv.Error) as e:
+            raise ValueError(f"{self.path} is not a CSV log of a run ({e}); restore it or use "
+                             "another --out") from None
         if not lines or lines[0] != self.columns:
             raise ValueError(f"{self.path} has the columns {lines[0] if lines else []}, this run writes "
                              f"{self.columns}: not a log of this run (use another --out)")
