@@ -348,7 +348,7 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a rough number in seconds)")
-    ap.add_argument("--blas-threads", type=cli.positive_int, default=None, help="BLAS threads (default as in training: 1)")
+    ap.add_argument("--blas-threads", type=cli.blas_threads, default=None, help="BLAS threads (default as in training: 1)")
     ap.add_argument("--phases", action="store_true",
                     help="only the update at the reference size, stage by stage (us, medians; in one process)")
     ap.add_argument("--learner", default=None, choices=["maddpg", "shared"],

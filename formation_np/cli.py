@@ -7,7 +7,8 @@ never a traceback, and never a silently wrong result. The pieces:
 * :class:`ArgumentParser` — argparse whose errors are one line (``prog: error: --x: ...``);
 * :func:`guard` — runs a CLI body and turns a :class:`ValueError` / :class:`TypeError` /
   :class:`OSError` into that one line and exit 2 (the library raises those for bad input);
-* :func:`positive_int`, :func:`nonnegative_int`, :func:`finite_float` — argparse types;
+* :func:`positive_int`, :func:`nonnegative_int`, :func:`int_in`, :func:`seed`,
+  :func:`blas_threads`, :func:`nonempty`, :func:`finite_float` — argparse types;
 * :func:`output_dir` — an ``--out`` folder that exists, is a folder and can be written;
 * :func:`write_atomic`, :func:`save_figure` — the one way a CLI writes a whole file: atomically
   (a temporary file renamed over the target) and never through a symlink planted at the target
@@ -111,11 +112,48 @@ def nonnegative_int(text: str) -> int:
     return v
 
 
+def int_in(lo: int, hi: int, what: str = ""):
+    """An argparse type: an integer in [``lo``, ``hi``] written as digits; ``what`` (e.g.
+    "episodes") is said in the error after the range."""
+    def parse(text: str) -> int:
+        v = _int(text)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}]"
+                                             f"{' ' + what if what else ''}, got {text!r}")
+        return v
+    parse.__name__ = f"integer in [{lo}, {hi}]"
+    return parse
+
+
+#: the seeds a CLI takes (--seed): [0, 2**63 - 1], the range of the seeds a configuration
+#: holds (``EnvConfig.link_seed``) and of a signed 64-bit integer in a checkpoint's metadata
+MAX_SEED = 2 ** 63 - 1
+
+
+def seed(text: str) -> int:
+    """A seed: an integer in [0, ``MAX_SEED``] = [0, 2**63 - 1]."""
+    return int_in(0, MAX_SEED, "(2**63 - 1)")(text)
+
+
+def blas_threads(text: str) -> int:
+    """--blas-threads: an integer in [1, ``formation_np.runtime.MAX_BLAS_THREADS``] (256)."""
+    from formation_np.runtime import MAX_BLAS_THREADS
+    return int_in(1, MAX_BLAS_THREADS)(text)
+
+
 def _int(text: str) -> int:
     s = text.strip().replace("_", "")
     if not s.lstrip("+-").isdigit() or len(s) > 30:
         raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
     return int(s)
+
+
+def nonempty(text: str) -> str:
+    """A name or path that is not empty nor only blanks (``--scenario "$UNSET"``): refused
+    here, where the flag is named, not later as the path ``.``."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must not be empty (an unset variable?), got {text!r}")
+    return text
 
 
 def finite_float(text: str) -> float:

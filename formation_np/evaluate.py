@@ -254,12 +254,14 @@ def load_policy(path):
         if "obs_dim" not in meta:
             raise ValueError(f"checkpoint {path} does not say its obs_dim")
         agent = SharedMADDPG(meta["obs_dim"], 2, cfg.env.k_nearest, cfg, np.random.default_rng(0))
+    else:
+        if "n_agents" not in meta or "obs_dim" not in meta:
+            raise ValueError(f"checkpoint {path} does not say its n_agents and obs_dim")
+        agent = MADDPG(meta["n_agents"], meta["obs_dim"], 2, cfg, np.random.default_rng(0))
+    try:
         agent.load_arrays(arrays, policy_only=True)
-        return agent.policy, cfg, meta
-    if "n_agents" not in meta or "obs_dim" not in meta:
-        raise ValueError(f"checkpoint {path} does not say its n_agents and obs_dim")
-    agent = MADDPG(meta["n_agents"], meta["obs_dim"], 2, cfg, np.random.default_rng(0))
-    agent.load_arrays(arrays, policy_only=True)
+    except ValueError as e:                     # ("checkpoint has no array ...": say which file)
+        raise ValueError(f"{path}: {e}") from None
     return agent.policy, cfg, meta
 
 
@@ -270,9 +272,9 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", help="checkpoint .npz (overrides --policy)")
     ap.add_argument("--policy", default=None,
                     help=f"a shipped policy: {' | '.join(SHIPPED)} (default: unicycle, or --robot's)")
-    ap.add_argument("--scenario", default="paper",
+    ap.add_argument("--scenario", type=cli.nonempty, default="paper",
                     help="paper | random | hard (the families of formation_np.hard_starts) | a scenario JSON file")
-    ap.add_argument("--formation", default=None, metavar="FILE",
+    ap.add_argument("--formation", type=cli.nonempty, default=None, metavar="FILE",
                     help="with --scenario random or hard: the formation (offsets, graph, limits) of this "
                          "scenario file instead of the paper's, e.g. formation_np/scenarios/v5.json")
     ap.add_argument("--robot", default=None, choices=sorted(ROBOTS),
@@ -281,13 +283,14 @@ def main(argv=None) -> int:
                     help="Gaussian noise (m) on every position a robot observes (default 0)")
     ap.add_argument("--episodes", type=cli.positive_int, default=None,
                     help="rollouts (default: 1 for the paper start, 100 for random starts)")
-    ap.add_argument("--seed", type=cli.nonnegative_int, default=0, help="seed of the random starts")
+    ap.add_argument("--seed", type=cli.seed, default=0, help="seed of the random starts")
     ap.add_argument("--steps", type=cli.positive_int, default=None, help="steps a rollout (default: 40 s)")
     ap.add_argument("--shift", type=cli.finite_float, nargs=3, metavar=("X", "Y", "THETA"), default=None,
                     help="move and turn the formation's reference to [x_c, y_c, theta_c]")
     from formation_np.baselines import CONTROLLERS      # baselines reads this module's world
     ap.add_argument("--controller", default="learned", choices=["learned", *CONTROLLERS],
-                    help="the learned policy (default) or a classical baseline (formation_np.baselines)")
+                    help="the learned policy (default) or a classical baseline (formation_np.baselines), "
+                         "which runs in --checkpoint's world if given (--policy does not apply)")
     ap.add_argument("--reference-velocity", type=cli.finite_float, nargs=3, metavar=("VX", "VY", "W"),
                     default=None, help="the formation's reference moves at (vx, vy) m/s and turns at "
                     "w rad/s (the baselines get the desired points' velocity fed forward)")
@@ -307,6 +310,11 @@ def main(argv=None) -> int:
             raise ValueError(f"--policy must be one of {', '.join(SHIPPED)}, got {args.policy!r}")
         if args.checkpoint is not None and not args.checkpoint.strip():
             raise ValueError("--checkpoint is empty (an unset variable?): give a checkpoint file")
+        if args.controller != "learned" and args.policy is not None:
+            # (a baseline runs in the world of --checkpoint's configuration if given, else in
+            # --robot's shipped world, which is the world of every shipped policy of that robot)
+            raise ValueError(f"--policy chooses a learned policy; with --controller {args.controller} "
+                             "it does not apply: leave it out (the robot model is --robot's)")
         if not (np.isfinite(args.sense_noise) and 0.0 <= args.sense_noise <= 10.0):
             raise ValueError(f"--sense-noise must be a standard deviation in [0, 10] m, got {args.sense_noise}")
         if not 0.0 <= args.act_noise <= 10.0:

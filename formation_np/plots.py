@@ -64,10 +64,12 @@ def _hull_order(pts: np.ndarray) -> np.ndarray:
 
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
-    """Trailing mean over up to ``window`` values (the first values average what exists)."""
+    """Trailing mean over up to ``window`` values (the first values average what exists; a
+    window longer than ``x`` is the running mean). ``window``: an integer >= 1."""
     x = np.asarray(x, float)
-    if window < 1:
-        raise ValueError(f"window must be >= 1, got {window}")
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+        raise ValueError(f"window must be an integer >= 1, got {window!r}")
+    window = min(int(window), max(len(x), 1))  # (a Python int: 2**64 would overflow a C long)
     c = np.cumsum(np.insert(x, 0, 0.0))
     n = np.minimum(np.arange(1, len(x) + 1), window)
     return (c[1:] - c[np.arange(1, len(x) + 1) - n]) / n

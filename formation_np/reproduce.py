@@ -1,8 +1,13 @@
 """Reproduce the paper's figures: ``python -m formation_np.reproduce --fig {1..10,all}``.
 
-``[--out DIR] [--train] [--seed S] [--window W]``. By default everything comes from the weights
-and training log shipped in the package (seconds, headless). ``--train`` first retrains the
-policy from scratch (minutes) into ``OUT/reproduce_run`` and draws from that instead.
+``[--out DIR] [--train [--resume]] [--seed S] [--window W]``. By default everything comes from
+the weights and training log shipped in the package (seconds, headless). ``--train`` first
+retrains the policy from scratch (minutes) into ``OUT/reproduce_run`` and draws from that
+instead, as ``python -m formation_np.train`` would (one BLAS thread unless
+``OPENBLAS_NUM_THREADS`` says otherwise; SIGTERM or Ctrl-C saves the run's ``resume.npz`` and
+exits with 128 + the signal's number, 143 or 130, the line saying how to go on); ``--train
+--resume`` continues that stopped run. ``--seed`` is an integer in [0, 2**63 - 1], ``--window``
+in [1, ``MAX_WINDOW``] = [1, 10**7] episodes (a window longer than the log is its running mean).
 ``--policy horizon`` draws them from the gamma = 0.9 policy of the ``horizon`` preset instead of
 the paper-recipe (gamma = 0.001) ``unicycle`` policy.
 
@@ -18,6 +23,7 @@ the paper-recipe (gamma = 0.001) ``unicycle`` policy.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import tempfile
 from pathlib import Path
@@ -27,6 +33,8 @@ import numpy as np
 from formation_np import cli
 
 FIGURES = [str(k) for k in range(1, 11)] + ["gif", "all"]
+#: the longest moving-average window of Fig. 2 (episodes)
+MAX_WINDOW = 10 ** 7
 #: the file each figure is written to, in --out
 FILES = {"1": "fig1_formation.png", "2": "fig2_learning_curve.png", "3": "fig3_x.png",
          "4": "fig4_y.png", "5": "fig5_vx.png", "6": "fig6_vy.png", "7": "fig7_trajectories.png",
@@ -50,6 +58,35 @@ def closest_approach_step(ro) -> int:
     return int(np.argmin(d)) if np.isfinite(d).any() else len(d) // 2
 
 
+def _train(args, run_dir: Path, argv) -> int:
+    """--train: the policy's preset trained into ``run_dir`` as the train CLI does it (BLAS
+    threads, exit codes 3 / 4 / 128 + signal, the line saying how to go on); 0 when done."""
+    from formation_np.config import preset
+    from formation_np.maddpg import NonFiniteLossError
+    from formation_np.parallel import WorkerError
+    from formation_np.runtime import cli_default
+    from formation_np.train import TrainingStopped, train
+    cli_default(None)                # one BLAS thread: the approximators' worker has the other core
+    words = list(sys.argv[1:] if argv is None else argv)
+    again = shlex.join(["python", "-m", "formation_np.reproduce", *words]
+                       + ([] if args.resume else ["--resume"]))
+    try:
+        train(preset(args.policy), seed=args.seed, out_dir=run_dir, resume=args.resume,
+              progress=lambda s: print(s, flush=True))
+    except NonFiniteLossError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    except WorkerError as e:
+        hint = f"; go on with {again}" if (run_dir / "resume.npz").is_file() else ""
+        print(f"error: {e}{hint}", file=sys.stderr)
+        return 4
+    except TrainingStopped as e:
+        hint = f"; go on with {again}" if e.saved is not None else ""
+        print(f"stopped: {e}{hint}", file=sys.stderr)
+        return 128 + int(e.signum)
+    return 0
+
+
 @cli.one_line_errors("python -m formation_np.reproduce")
 def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog="python -m formation_np.reproduce", description=__doc__,
@@ -61,12 +98,17 @@ def main(argv=None) -> int:
                     help="the shipped policy to draw: unicycle (gamma = 0.001, the paper's recipe; "
                          "default) or horizon (gamma = 0.9)")
     ap.add_argument("--train", action="store_true", help="retrain from scratch first (minutes)")
-    ap.add_argument("--seed", type=cli.nonnegative_int, default=0, help="seed of --train")
-    ap.add_argument("--window", type=cli.positive_int, default=200, help="moving-average window of Fig. 2 (episodes)")
+    ap.add_argument("--resume", action="store_true",
+                    help="with --train: continue the stopped run in OUT/reproduce_run")
+    ap.add_argument("--seed", type=cli.seed, default=0, help="seed of --train (0 .. 2**63 - 1)")
+    ap.add_argument("--window", type=cli.int_in(1, MAX_WINDOW), default=200,
+                    help="moving-average window of Fig. 2 (episodes, 1 .. 10**7)")
     args = ap.parse_args(argv)
     if args.fig not in FIGURES:
         print(f"error: unknown figure {args.fig!r}; valid: {', '.join(FIGURES)}", file=sys.stderr)
         return 2
+    if args.resume and not args.train:
+        ap.error("--resume goes with --train (it continues the stopped training run)")
     cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
     import matplotlib.pyplot as plt
 
@@ -81,10 +123,10 @@ def main(argv=None) -> int:
         cli.check_writable_target(out / FILES[f])
     ckpt, log = shipped_checkpoint(args.policy), shipped_log(args.policy)
     if args.train:
-        from formation_np.config import preset
-        from formation_np.train import train
         run_dir = out / "reproduce_run"          # under --out, like everything this command writes
-        train(preset(args.policy), seed=args.seed, out_dir=run_dir, progress=lambda s: print(s, flush=True))
+        code = _train(args, run_dir, argv)
+        if code:
+            return code
         ckpt, log = run_dir / "best.npz", run_dir / "episodes.csv"
     try:
         policy, cfg, meta = load_policy(ckpt)

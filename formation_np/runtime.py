@@ -3,7 +3,12 @@
 BLAS threads. The networks here are small (64 units, batches of 130-256): OpenBLAS spreading
 each matmul over two threads makes an update ~40 % *slower* on a 2-core machine (measured:
 5.0-5.8 ms vs 3.6 ms), and leaves no core for a second run. The training and benchmark CLIs
-therefore ask for one thread unless ``OPENBLAS_NUM_THREADS`` is set.
+therefore ask for one thread unless ``OPENBLAS_NUM_THREADS`` is set to a count in
+[1, ``MAX_BLAS_THREADS``]. A count is an integer in [1, ``MAX_BLAS_THREADS``] = [1, 256] (far
+more than a workstation's cores; OpenBLAS itself caps the count at the maximum it was built
+for, 64 in numpy's wheels); ``--blas-threads`` outside it is refused, and a garbage
+``OPENBLAS_NUM_THREADS`` (``abc``, ``0``, ``1e20``: OpenBLAS then silently takes every core) is
+ignored with one note line on stderr, and one thread is used (an empty one counts as unset).
 
 Allocator. glibc hands every freed block above its threshold (128 KB at first) back to the
 kernel, so the next array of that size arrives as fresh pages that fault in one by one; a
@@ -19,8 +24,12 @@ import ctypes
 import functools
 import glob
 import os
+import sys
 
 import numpy as np
+
+#: the largest BLAS thread count a CLI or :func:`set_threads` accepts
+MAX_BLAS_THREADS = 256
 
 
 @functools.lru_cache(maxsize=None)
@@ -38,9 +47,10 @@ def _openblas():
 
 def set_threads(n: int) -> bool:
     """Ask numpy's OpenBLAS for ``n`` threads; False if this numpy has no such OpenBLAS
-    (e.g. MKL or Accelerate builds), in which case nothing changes."""
-    if int(n) != n or n < 1:
-        raise ValueError(f"BLAS threads must be a positive integer, got {n!r}")
+    (e.g. MKL or Accelerate builds), in which case nothing changes. ValueError unless ``n`` is
+    an integer in [1, ``MAX_BLAS_THREADS``] (a larger one would overflow the C int)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_BLAS_THREADS:
+        raise ValueError(f"BLAS threads must be an integer in [1, {MAX_BLAS_THREADS}], got {n!r}")
     lib = _openblas()
     if lib is None:
         return False
@@ -80,11 +90,28 @@ def keep_freed_memory(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 
                                                     (M_TOP_PAD, top_pad)))
 
 
+def env_threads() -> int | None:
+    """The thread count ``OPENBLAS_NUM_THREADS`` asks for, if it is an integer in
+    [1, ``MAX_BLAS_THREADS``]; else (unset, empty, ``abc``, ``0``, ``1e20``) None."""
+    text = os.environ.get("OPENBLAS_NUM_THREADS", "").strip()
+    if not text.isdigit() or len(text) > 4:            # (isdigit: no sign, no exponent, no point)
+        return None
+    n = int(text)
+    return n if 1 <= n <= MAX_BLAS_THREADS else None
+
+
 def cli_default(requested: int | None) -> None:
-    """What the CLIs do: keep freed memory; BLAS threads as requested, else OPENBLAS_NUM_THREADS,
-    else 1."""
+    """What the CLIs do: keep freed memory; BLAS threads as requested (an integer in
+    [1, ``MAX_BLAS_THREADS``], else ValueError), else as a valid ``OPENBLAS_NUM_THREADS`` says
+    (OpenBLAS read it when it loaded), else 1. A set but invalid ``OPENBLAS_NUM_THREADS`` is
+    ignored with one note line on stderr (see the module docstring)."""
     keep_freed_memory()
     if requested is not None:
         set_threads(requested)
-    elif "OPENBLAS_NUM_THREADS" not in os.environ:
+        return
+    if env_threads() is None:
+        raw = os.environ.get("OPENBLAS_NUM_THREADS", "")
+        if raw.strip():                                   # (set and empty counts as unset)
+            print(f"note: ignoring OPENBLAS_NUM_THREADS={raw[:20]!r} (not an integer in "
+                  f"[1, {MAX_BLAS_THREADS}]); using 1 BLAS thread", file=sys.stderr)
         set_threads(1)

@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from formation_np import checkpoint, cli
-from formation_np.config import DEFAULT_PRESET, PRESETS, TrainConfig, preset
+from formation_np.config import DEFAULT_PRESET, PRESETS, TRAIN_RANGES, TrainConfig, preset
 from formation_np.env import FormationEnv, observation_slices
 from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
 # the logs, the resumable state and --set parsing live in modules of their own; their names
@@ -364,14 +364,15 @@ def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog=prog, description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS))
-    ap.add_argument("--seed", type=cli.nonnegative_int, default=0)
+    ap.add_argument("--seed", type=cli.seed, default=0)
     ap.add_argument("--out", default="runs/latest", help="output folder (default runs/latest)")
-    ap.add_argument("--scenario", default="paper", help="paper | random | path to a scenario JSON")
+    ap.add_argument("--scenario", type=cli.nonempty, default="paper", help="paper | random | path to a scenario JSON")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/resume.npz")
-    ap.add_argument("--transitions", type=cli.positive_int, default=None, help="override the training budget")
+    ap.add_argument("--transitions", type=cli.int_in(*TRAIN_RANGES["total_transitions"]), default=None,
+                    help="override the training budget (an integer in [1, 2**40])")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a TrainConfig field, e.g. --set gamma=0.5 --set env.a_max=2 (repeatable)")
-    ap.add_argument("--blas-threads", type=cli.positive_int, default=None,
+    ap.add_argument("--blas-threads", type=cli.blas_threads, default=None,
                     help="BLAS threads (default 1 unless OPENBLAS_NUM_THREADS is set: faster for these small networks)")
     ap.add_argument("--no-estimation", action="store_true",
                     help="use the other agents' true target policies (plain MADDPG)")

@@ -116,7 +116,7 @@ def test_blas_threads_can_be_set_and_read():
         pytest.skip("this numpy has no bundled OpenBLAS")
     assert blas.set_threads(1) and blas.get_threads() == 1
     blas.set_threads(before)
-    with pytest.raises(ValueError, match="positive integer"):
+    with pytest.raises(ValueError, match="integer in"):
         blas.set_threads(0)
 
 
