@@ -34,6 +34,8 @@ from formation_np.train import episode_rewards, read_log
 
 #: estimated policies (Eq. 13), the others' true target policies (plain MADDPG), and no knowledge
 #: of the others at all (independent DDPG: critic i sees only o_i and a_i)
+#: the bounds of --seeds and --jobs
+MAX_SEEDS, MAX_JOBS = 100, 64
 VARIANTS = {"estimated": [], "true": ["--no-estimation"],
             "independent": ["--no-estimation", "--set", "critic_input=own"]}
 
@@ -75,11 +77,43 @@ def bootstrap_share(checkpoint, n_envs: int = 64, steps: int = 60, seed: int = 0
     return out
 
 
+#: what ``formation_np.train`` writes in its ``--out`` (and the log this module writes there): a
+#: symlink or a folder at any of them is refused before the first training starts
+RUN_FILES = ("train.log", ".lock", "resume.npz", "final.npz", "best.npz", "episodes.csv", "evals.csv")
+
+
+def check_arm(preset: str, transitions: int, flags) -> None:
+    """Refuse, as ``formation_np.train`` would but before any run starts, a training of
+    ``preset`` for ``transitions`` with the extra train flags ``flags`` (``--no-estimation``,
+    ``--set F=V``, ``--scenario FILE``): the configuration's ranges (:mod:`formation_np.config`)
+    and the memory and evaluation bounds (:func:`formation_np.train.check_bounds`)."""
+    from formation_np.train import _sizes, build_config, check_bounds
+    ap = cli.ArgumentParser(prog="formation_np.train flags", add_help=False)
+    ap.add_argument("--no-estimation", action="store_true")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--scenario", default="paper")
+    try:
+        args = ap.parse_args(list(flags))
+    except SystemExit:
+        raise ValueError(f"not flags this module passes to formation_np.train: {flags}") from None
+    args.preset, args.transitions = preset, transitions
+    cfg, scenario = build_config(args)
+    if cfg.learner != "shared":
+        check_bounds(cfg, *_sizes(scenario, cfg))
+
+
 def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants=None) -> None:
     """Train every (variant, seed) not yet finished, ``jobs`` (>= 1) at a time; ``variants`` maps a
-    name to extra ``formation_np.train`` flags (default: estimated vs true policies)."""
+    name to extra ``formation_np.train`` flags (default: estimated vs true policies). Before the
+    first training starts, every arm's configuration is checked (:func:`check_arm`) and every
+    run folder's files (``RUN_FILES``): ValueError naming the arm or the file."""
     if int(jobs) != jobs or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    for name, flags in (VARIANTS if variants is None else variants).items():
+        try:
+            check_arm(preset, transitions, flags)
+        except ValueError as e:
+            raise ValueError(f"the {name!r} training (preset {preset}, {transitions} transitions): {e}") from None
     todo = []
     for name, flags in (VARIANTS if variants is None else variants).items():
         for seed in seeds:
@@ -94,6 +128,10 @@ def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants
                 cmd += ["--set", "processes=1"]
             if (d / "resume.npz").exists():           # an interrupted run continues where it stopped
                 cmd.append("--resume")
+            if d.exists() and not d.is_dir():
+                raise ValueError(f"run folder {d} is a file; remove it or choose another --out")
+            for f in RUN_FILES:
+                cli.check_writable_target(d / f)
             todo.append((d, cmd))
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     running = []
@@ -178,13 +216,14 @@ def figure(out: Path, seeds, window: int = 200):
 
 @cli.one_line_errors("python -m formation_np.ablation")
 def main(argv=None) -> int:
-    from formation_np.config import PRESETS
+    from formation_np.config import PRESETS, TRAIN_RANGES
     ap = cli.ArgumentParser(prog="python -m formation_np.ablation", description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="horizon", choices=sorted(PRESETS))
-    ap.add_argument("--seeds", type=cli.positive_int, default=3)
-    ap.add_argument("--transitions", type=cli.positive_int, default=1_200_000)
-    ap.add_argument("--jobs", type=cli.positive_int, default=2, help="trainings at once (>= 1)")
+    ap.add_argument("--seeds", type=cli.positive_int, default=3, help=f"seeds 0 .. N-1 (N <= {MAX_SEEDS})")
+    ap.add_argument("--transitions", type=cli.int_in(*TRAIN_RANGES["total_transitions"]), default=1_200_000,
+                    help="each training's budget (train's --transitions: 1 .. 2**40)")
+    ap.add_argument("--jobs", type=cli.int_in(1, MAX_JOBS), default=2, help=f"trainings at once (1 .. {MAX_JOBS})")
     ap.add_argument("--out", default="runs/ablation")
     ap.add_argument("--figure", default=None,
                     help="default: figures/ablation.png for the documented run, else in --out")
@@ -196,13 +235,16 @@ def main(argv=None) -> int:
         if getattr(args, key) is None:
             setattr(args, key, f"figures/ablation.{ext}" if documented
                     else str(Path(args.out) / f"ablation.{ext}"))
-    if args.seeds > 100:
-        raise ValueError(f"--seeds must be at most 100, got {args.seeds}")
+    if args.seeds > MAX_SEEDS:
+        raise ValueError(f"--seeds must be at most {MAX_SEEDS}, got {args.seeds}")
     cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
     out, seeds = cli.output_dir(args.out), list(range(args.seeds))
     cli.output_file(args.figure, "--figure")
     cli.figure_format(args.figure, "--figure")
     cli.output_file(args.json, "--json")
+    if Path(args.figure).resolve() == Path(args.json).resolve():
+        raise ValueError(f"--figure and --json name the same file {args.json}: one would replace "
+                         "the other; give two names")
     try:
         run_all(args.preset, seeds, args.transitions, args.jobs, out)
     except RuntimeError as e:               # a training failed: its log says why
