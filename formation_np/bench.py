@@ -353,15 +353,16 @@ def main(argv=None) -> int:
                     help="only the update at the reference size, stage by stage (us, medians; in one process)")
     ap.add_argument("--learner", default=None, choices=["maddpg", "shared"],
                     help="only the update of this learner (one process) at --agents robots")
-    ap.add_argument("--agents", type=cli.positive_int, default=None,
-                    help="N robots for --learner (default 4; 2..64)")
+    ap.add_argument("--agents", type=cli.int_in(2, 64), default=None,
+                    help="N robots (2..64) for --learner (default 4); given alone, it times the "
+                         "maddpg learner's update at N robots")
     args = ap.parse_args(argv)
+    if args.phases and (args.learner or args.agents) is not None:
+        ap.error("--phases times the reference size; it does not go with --learner or --agents")
     from formation_np.runtime import cli_default, get_threads
     cli_default(args.blas_threads)
-    if args.learner is not None or args.agents is not None:
+    if args.learner is not None or args.agents is not None:      # --agents alone: maddpg's
         n = 4 if args.agents is None else args.agents
-        if not 2 <= n <= 64:
-            raise SystemExit(cli.fail("python -m formation_np.bench", f"--agents must lie in 2..64, got {n}"))
         out = time_learner(args.learner or "maddpg", n, 40 if args.quick else 200)
         print_report({**out, "blas_threads": get_threads()}, args.json)
         return 0

@@ -49,6 +49,8 @@ SHAPES = ("line3", "v5", "hexagon6")
 #: formations no learned policy was trained on specifically: the general policy's test shapes
 NEW_SHAPES = ("triangle3", "plus5", "octagon8")
 GAMMAS = (0.001, 0.95, 0.99)
+#: the default --runs: the exported runs committed with the package's repository
+RUNS = "figures/study_runs"
 KEYS = ("success_rate", "collision_rate", "final_error_mean", "min_pair_distance", "settling_time_mean",
         "final_error_max", "path_length_mean", "control_effort_mean")
 
@@ -503,19 +505,33 @@ def closing_notes(rows: list) -> list:
     return lines
 
 
+def output_files(out: Path) -> list:
+    """Every file the study writes into ``out`` (study.md, its figures)."""
+    return [out / "study.md", out / "study_noise.png", out / "study_gamma.png",
+            *(out / f"study_shape_{name}.png" for name in SHAPES + NEW_SHAPES)]
+
+
+def export_files(runs: Path) -> list:
+    """Every file :func:`export_runs` writes into ``runs``."""
+    return [*(runs / "shapes" / f"{name}.npz" for name in SHAPES),
+            *(runs / "gamma" / f"gamma{g}{end}" for g in GAMMAS for end in (".npz", "_episodes.csv"))]
+
+
 @cli.one_line_errors("python -m formation_np.study")
 def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog="python -m formation_np.study", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="20 random starts instead of 100")
     ap.add_argument("--out", default="figures")
-    ap.add_argument("--runs", default="figures/study_runs",
-                    help="the study's exported policies and logs (committed; --train remakes them)")
+    ap.add_argument("--runs", type=cli.nonempty, default=RUNS,
+                    help="the study's exported policies and logs (committed; --train remakes them); "
+                         "a folder that does not exist is refused (the default: its rows are left out, "
+                         "with a note)")
     ap.add_argument("--train", action="store_true",
                     help="train the shape and discount runs missing in OUT/study_train_runs (about 40 min on 2 cores) "
                          "and export them into --runs")
     ap.add_argument("--jobs", type=cli.positive_int, default=2)
-    ap.add_argument("--ppo", default=None, metavar="FILE",
+    ap.add_argument("--ppo", type=cli.nonempty, default=None, metavar="FILE",
                     help="the JSON of benchmarks/ppo_baseline.py: an off-the-shelf PPO row in the "
                          "random-starts table (its own 100 starts are this study's, seed 0)")
     args = ap.parse_args(argv)
@@ -526,7 +542,16 @@ def main(argv=None) -> int:
     out, runs = cli.output_dir(args.out), Path(args.runs)
     if args.train:
         cli.output_dir(runs, "--runs")
-    out.mkdir(parents=True, exist_ok=True)
+        for f in export_files(runs):
+            cli.check_writable_target(f, "--runs")
+    elif not runs.is_dir():
+        if args.runs != RUNS:
+            raise ValueError(f"--runs {runs} is not a folder (give the folder of the exported runs, "
+                             "or --train to make them)")
+        print(f"note: {runs} {'is not a folder' if runs.exists() else 'does not exist'}: the learned rows of the shape and discount tables are "
+              "left out (--train makes them)", file=sys.stderr)
+    for f in output_files(out):                  # refused now, not after minutes of rollouts
+        cli.check_writable_target(f, "--out")
     k = 20 if args.quick else 100
     sc = paper_scenario()
     md = ["# Beyond the paper: learned vs classical controllers",
@@ -539,14 +564,9 @@ def main(argv=None) -> int:
           f"every world alike. A policy marked '{NOT_SHIPPED}' has no file in "
           "`formation_np/weights` yet.", ""]
     rows = []
-    ppo = ppo_row(args.ppo) if args.ppo else None      # read first: a bad file fails before the work
-    for section in (lambda: section_random(k, sc, ppo), lambda: section_noise(k, sc, out),
-                    lambda: section_moving(k), lambda: section_links(k, sc)):
-        lines, r = section()
-        md += lines
-        rows += r
-
-    # f: other N and shapes, and the discount question: training runs
+    ppo = ppo_row(args.ppo) if args.ppo is not None else None   # read first: a bad file fails before the work
+    # f: other N and shapes, and the discount question: training runs (first: their run folders
+    # are checked before any training, and a refusal comes before the rollouts)
     shape_variants = {name: ["--scenario", str(SCENARIO_DIR / f"{name}.json")] for name in SHAPES}
     gamma_variants = {f"gamma{g}": ["--set", f"gamma={g}"] for g in GAMMAS}
     if args.train:
@@ -554,6 +574,11 @@ def main(argv=None) -> int:
         run_all("unicycle", [0], 600_000, args.jobs, full / "gamma", gamma_variants)
         run_all("unicycle", [0], 300_000, args.jobs, full / "shapes", shape_variants)
         export_runs(full, runs)
+    for section in (lambda: section_random(k, sc, ppo), lambda: section_noise(k, sc, out),
+                    lambda: section_moving(k), lambda: section_links(k, sc)):
+        lines, r = section()
+        md += lines
+        rows += r
     for section in (lambda: section_shapes(k, runs, out), lambda: section_hard(sc),
                     lambda: section_gamma(k, sc, runs, out)):
         lines, r = section()

@@ -88,3 +88,11 @@ def test_train_transitions_beyond_its_range_names_transitions(tmp_path, capsys):
                                          "--transitions", "99999999999999999999999999999"])
     assert "--transitions" in line and "--set" not in line
     assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["", "  "])
+def test_train_refuses_an_empty_scenario_naming_it(tmp_path, capsys, value):
+    out = tmp_path / "r"
+    line = _refused(capsys, train.main, ["--preset", "smoke", "--out", str(out), "--scenario", value])
+    assert "--scenario" in line and "empty" in line and "scenario file ." not in line
+    assert not out.exists()

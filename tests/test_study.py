@@ -32,6 +32,7 @@ def test_study_quick_writes_tables(tmp_path, monkeypatch):
                         lambda robot: {"unicycle": study.shipped_checkpoint("unicycle"),
                                        "horizon": tmp_path / "absent.npz"} if robot == "unicycle"
                         else {"point": study.shipped_checkpoint("point")})
+    (tmp_path / "none").mkdir()                                                  # no runs in it
     assert main(["--quick", "--out", str(tmp_path), "--runs", str(tmp_path / "none")]) == 0
     md = (tmp_path / "study.md").read_text()
     for section in ("## a, b.", "## c.", "## d.", "## e.", "## f.", "## Hard starts", "## The discount question",
@@ -136,3 +137,75 @@ def test_noise_wrapper_changes_only_positions():
     assert np.all(o[..., 0:2] == 0) and np.any(o[..., 2:10] != 0) and np.all(o[..., 10:] == 0)
     a = with_noise(lambda ob: np.zeros(ob.shape[:2] + (2,)), 4, "unicycle", np.random.default_rng(0), act=0.5)(obs)
     assert np.any(a != 0) and np.all(np.abs(a) <= 1)
+
+
+class _NoRollouts(Exception):
+    pass
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """The study's first piece of work raises: a refusal must come before it."""
+    def first_rollout(*a, **k):
+        raise _NoRollouts
+    monkeypatch.setattr(study, "section_random", first_rollout)
+    monkeypatch.setattr("formation_np.ablation.run_all", first_rollout)   # (main imports it)
+
+
+def _refused(capsys, argv):
+    try:
+        code = main(argv)
+    except SystemExit as e:                 # argparse's own checks exit from inside main
+        code = e.code
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, (code, err)
+    return lines[0]
+
+
+@pytest.mark.parametrize("flag", ["--ppo", "--runs"])
+@pytest.mark.parametrize("value", ["", "  "])
+def test_an_empty_path_is_refused_naming_its_flag(tmp_path, capsys, no_work, flag, value):
+    line = _refused(capsys, ["--quick", "--out", str(tmp_path / "so"), flag, value])
+    assert flag in line and "empty" in line
+
+
+def test_a_runs_folder_that_does_not_exist_is_refused(tmp_path, capsys, no_work):
+    line = _refused(capsys, ["--quick", "--out", str(tmp_path / "so"), "--runs", str(tmp_path / "missing")])
+    assert "--runs" in line and "missing" in line
+
+
+def test_the_default_runs_folder_absent_is_one_note(tmp_path, capsys, monkeypatch, no_work):
+    monkeypatch.chdir(tmp_path)                          # no figures/study_runs here
+    with pytest.raises(_NoRollouts):                     # ... so the study goes on to its work
+        main(["--quick", "--out", str(tmp_path / "so")])
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("note:") and study.RUNS in lines[0]
+    assert "left out" in lines[0]
+
+
+@pytest.mark.parametrize("name", ["study.md", "study_noise.png", "study_shape_octagon8.png",
+                                  "study_gamma.png"])
+@pytest.mark.parametrize("what, needle", [("symlink", "symlink"), ("folder", "not a regular file")])
+def test_every_output_target_is_checked_before_the_first_rollout(tmp_path, capsys, no_work, name,
+                                                                 what, needle):
+    out, victim = tmp_path / "so", tmp_path / "victim"
+    out.mkdir()
+    victim.write_text("precious")
+    if what == "symlink":
+        (out / name).symlink_to(victim)
+    else:
+        (out / name).mkdir()
+    line = _refused(capsys, ["--quick", "--out", str(out), "--runs", str(tmp_path)])
+    assert str(out / name) in line and needle in line
+    assert victim.read_text() == "precious"
+
+
+def test_with_train_the_export_targets_are_checked_before_any_training(tmp_path, capsys, no_work):
+    runs, victim = tmp_path / "runs", tmp_path / "victim"
+    (runs / "gamma").mkdir(parents=True)
+    victim.write_text("precious")
+    (runs / "gamma" / "gamma0.99.npz").symlink_to(victim)
+    line = _refused(capsys, ["--quick", "--train", "--out", str(tmp_path / "so"), "--runs", str(runs)])
+    assert "--runs" in line and "gamma0.99.npz" in line and "symlink" in line
+    assert not (tmp_path / "so" / "study_train_runs").exists()

@@ -1,0 +1,25 @@
+"""formation_np.bench's options: --agents alone times the maddpg learner at that size (it is not
+ignored), its range 2..64, and --phases refuses the options it would not use."""
+import json
+
+import pytest
+
+from formation_np import bench
+
+
+def test_agents_alone_times_the_maddpg_learner_at_that_size(capsys):
+    assert bench.main(["--agents", "3", "--quick", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["learner"] == "maddpg" and out["agents"] == 3
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--agents", "1"], "--agents"), (["--agents", "65"], "--agents"),
+    (["--phases", "--agents", "8"], "--phases"), (["--phases", "--learner", "shared"], "--phases")])
+def test_options_it_would_not_use_or_out_of_range_are_refused(capsys, argv, needle):
+    with pytest.raises(SystemExit) as e:
+        bench.main(argv + ["--quick"])
+    err = capsys.readouterr()
+    lines = [ln for ln in err.err.splitlines() if ln.strip()]
+    assert e.value.code == 2 and len(lines) == 1 and needle in lines[0], err.err
+    assert err.out == ""                                   # nothing timed
