@@ -73,3 +73,21 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     if seed is not None and terminalreporter.stats.get("failed"):
         terminalreporter.write_line(f"hypothesis seed of this run: {seed} "
                                     f"(replay with --hypothesis-seed={seed})")
+
+
+@pytest.fixture
+def refused(capsys):
+    """``refused(main, argv)``: run a CLI's ``main(argv)`` and return its one stderr line,
+    asserting what every refusal of bad input is: exit code 2, exactly one line on stderr, no
+    traceback, and nothing on stdout (no work reported)."""
+    def run(main, argv):
+        try:
+            code = main(argv)
+        except SystemExit as e:             # argparse's own checks exit from inside main
+            code = e.code
+        out, err = capsys.readouterr()
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1 and "Traceback" not in err, (code, err)
+        assert out == "", out
+        return lines[0]
+    return run

@@ -11,24 +11,13 @@ from formation_np import ablation
 ABL = ["--preset", "smoke", "--seeds", "1", "--jobs", "1"]
 
 
-def _refused(capsys, argv):
-    try:
-        code = ablation.main(argv)
-    except SystemExit as e:                 # argparse's own checks exit from inside main
-        code = e.code
-    err = capsys.readouterr().err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert code == 2 and len(lines) == 1 and "Traceback" not in err, (code, err)
-    return lines[0]
-
-
 def _no_run_started(out):
     assert not out.exists() or not any(out.glob("*_s*")), sorted(p.name for p in out.iterdir())
 
 
-def test_json_and_figure_naming_one_file_are_refused(tmp_path, capsys):
+def test_json_and_figure_naming_one_file_are_refused(tmp_path, refused):
     out, same = tmp_path / "runs", tmp_path / "a.png"
-    line = _refused(capsys, ABL + ["--transitions", "600", "--out", str(out),
+    line = refused(ablation.main, ABL + ["--transitions", "600", "--out", str(out),
                                    "--json", str(same), "--figure", str(tmp_path / "." / "a.png")])
     assert "--figure" in line and "--json" in line and "same file" in line
     _no_run_started(out)
@@ -36,15 +25,15 @@ def test_json_and_figure_naming_one_file_are_refused(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("value", ["99999999999999999999", "2000000000000", str(2 ** 40 + 1)])
-def test_a_budget_beyond_trains_range_is_refused_naming_transitions(tmp_path, capsys, value):
+def test_a_budget_beyond_trains_range_is_refused_naming_transitions(tmp_path, refused, value):
     out = tmp_path / "runs"
-    line = _refused(capsys, ABL + ["--out", str(out), "--transitions", value])
+    line = refused(ablation.main, ABL + ["--out", str(out), "--transitions", value])
     assert "--transitions" in line and "1099511627776" in line       # train's bound, 2**40
     _no_run_started(out)
 
 
 @pytest.mark.parametrize("what, needle", [("symlink", "symlink"), ("folder", "not a regular file")])
-def test_a_bad_file_in_any_run_folder_is_refused_before_any_training(tmp_path, capsys, what, needle):
+def test_a_bad_file_in_any_run_folder_is_refused_before_any_training(tmp_path, refused, what, needle):
     out, victim = tmp_path / "runs", tmp_path / "victim.csv"
     victim.write_text("precious")
     arm = out / "true_s0"                        # the second arm: the first must not start either
@@ -53,7 +42,7 @@ def test_a_bad_file_in_any_run_folder_is_refused_before_any_training(tmp_path, c
         os.symlink(victim, arm / "episodes.csv")
     else:
         (arm / "episodes.csv").mkdir()
-    line = _refused(capsys, ABL + ["--transitions", "600", "--out", str(out)])
+    line = refused(ablation.main, ABL + ["--transitions", "600", "--out", str(out)])
     assert str(arm / "episodes.csv") in line and needle in line
     assert sorted(p.name for p in out.iterdir()) == ["true_s0"]          # estimated_s0 not made
     assert not (arm / "train.log").exists() and victim.read_text() == "precious"

@@ -16,10 +16,5 @@ def test_agents_alone_times_the_maddpg_learner_at_that_size(capsys):
 @pytest.mark.parametrize("argv, needle", [
     (["--agents", "1"], "--agents"), (["--agents", "65"], "--agents"),
     (["--phases", "--agents", "8"], "--phases"), (["--phases", "--learner", "shared"], "--phases")])
-def test_options_it_would_not_use_or_out_of_range_are_refused(capsys, argv, needle):
-    with pytest.raises(SystemExit) as e:
-        bench.main(argv + ["--quick"])
-    err = capsys.readouterr()
-    lines = [ln for ln in err.err.splitlines() if ln.strip()]
-    assert e.value.code == 2 and len(lines) == 1 and needle in lines[0], err.err
-    assert err.out == ""                                   # nothing timed
+def test_options_it_would_not_use_or_out_of_range_are_refused(refused, argv, needle):
+    assert needle in refused(bench.main, argv + ["--quick"])     # (and nothing timed)

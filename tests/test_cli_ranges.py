@@ -15,25 +15,14 @@ from formation_np import bench, evaluate, runtime, train
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _refused(capsys, main, argv):
-    try:
-        code = main(argv)
-    except SystemExit as e:                 # argparse's own checks exit from inside main
-        code = e.code
-    err = capsys.readouterr().err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert code == 2 and len(lines) == 1 and "Traceback" not in err, (code, err)
-    return lines[0]
-
-
 @pytest.mark.parametrize("value", ["99999999999999999999", "9223372036854775807", "4294967297",
                                    "100000", str(runtime.MAX_BLAS_THREADS + 1), "0"])
 @pytest.mark.parametrize("main, extra", [(train.main, ["--preset", "smoke"]),
                                          (bench.main, ["--learner", "maddpg", "--quick"])])
-def test_blas_threads_outside_the_range_are_refused(tmp_path, capsys, main, extra, value):
+def test_blas_threads_outside_the_range_are_refused(tmp_path, refused, main, extra, value):
     out = tmp_path / "r"
     argv = extra + ["--blas-threads", value] + (["--out", str(out)] if main is train.main else [])
-    line = _refused(capsys, main, argv)
+    line = refused(main, argv)
     assert "--blas-threads" in line and f"[1, {runtime.MAX_BLAS_THREADS}]" in line
     assert not out.exists()
 
@@ -66,10 +55,10 @@ def test_env_threads_reads_only_a_count_in_range(monkeypatch, value):
     (train.main, ["--preset", "smoke"]),
     (evaluate.main, ["--scenario", "random", "--episodes", "2", "--steps", "3", "--json"])])
 @pytest.mark.parametrize("value", ["99999999999999999999999", str(2 ** 63), "-1"])
-def test_seed_outside_zero_to_2_63_is_refused_naming_seed(tmp_path, capsys, main, extra, value):
+def test_seed_outside_zero_to_2_63_is_refused_naming_seed(tmp_path, refused, main, extra, value):
     out = tmp_path / "r"
     argv = extra + ["--seed", value] + (["--out", str(out)] if main is train.main else [])
-    line = _refused(capsys, main, argv)
+    line = refused(main, argv)
     assert "--seed" in line and "link_seed" not in line
     assert not out.exists()
     if value != "-1":
@@ -82,17 +71,17 @@ def test_the_largest_seed_is_taken(capsys):
     assert json.loads(capsys.readouterr().out)["episodes"] == 2
 
 
-def test_train_transitions_beyond_its_range_names_transitions(tmp_path, capsys):
+def test_train_transitions_beyond_its_range_names_transitions(tmp_path, refused):
     out = tmp_path / "r"
-    line = _refused(capsys, train.main, ["--preset", "smoke", "--out", str(out),
+    line = refused(train.main, ["--preset", "smoke", "--out", str(out),
                                          "--transitions", "99999999999999999999999999999"])
     assert "--transitions" in line and "--set" not in line
     assert not out.exists()
 
 
 @pytest.mark.parametrize("value", ["", "  "])
-def test_train_refuses_an_empty_scenario_naming_it(tmp_path, capsys, value):
+def test_train_refuses_an_empty_scenario_naming_it(tmp_path, refused, value):
     out = tmp_path / "r"
-    line = _refused(capsys, train.main, ["--preset", "smoke", "--out", str(out), "--scenario", value])
+    line = refused(train.main, ["--preset", "smoke", "--out", str(out), "--scenario", value])
     assert "--scenario" in line and "empty" in line and "scenario file ." not in line
     assert not out.exists()

@@ -133,22 +133,10 @@ def test_the_hard_suite_runs_one_batch_a_family(monkeypatch):
     assert calls == [5] * len(FAMILIES) and out["episodes"] == 5 * len(FAMILIES)
 
 
-def _one_line_refusal(capsys, argv):
-    try:
-        code = ev.main(argv)
-    except SystemExit as e:                 # argparse's own checks exit from inside main
-        code = e.code
-    err = capsys.readouterr()
-    lines = [ln for ln in err.err.splitlines() if ln.strip()]
-    assert code == 2 and len(lines) == 1 and "Traceback" not in err.err, (code, err.err)
-    assert err.out == ""                                   # no rollout, no report
-    return lines[0]
-
-
 @pytest.mark.parametrize("policy", ["general", "point", "unicycle"])
 @pytest.mark.parametrize("controller", ["orca", "pd_potential"])
-def test_a_shipped_policy_with_a_classical_controller_is_refused(capsys, policy, controller):
-    line = _one_line_refusal(capsys, ["--policy", policy, "--controller", controller,
+def test_a_shipped_policy_with_a_classical_controller_is_refused(refused, policy, controller):
+    line = refused(ev.main, ["--policy", policy, "--controller", controller,
                                       "--steps", "3", "--json"])
     assert "--policy" in line and controller in line and "--robot" in line
 
@@ -158,15 +146,15 @@ def test_a_shipped_policy_with_a_classical_controller_is_refused(capsys, policy,
     (["--scenario", " "], "--scenario"),
     (["--formation", "", "--scenario", "random"], "--formation"),
 ])
-def test_an_empty_scenario_or_formation_is_refused_naming_the_flag(capsys, argv, flag):
-    line = _one_line_refusal(capsys, argv + ["--steps", "3", "--json"])
+def test_an_empty_scenario_or_formation_is_refused_naming_the_flag(refused, argv, flag):
+    line = refused(ev.main, argv + ["--steps", "3", "--json"])
     assert flag in line and "empty" in line and "scenario file ." not in line
 
 
-def test_a_checkpoint_without_its_actors_is_refused_naming_the_file(tmp_path, capsys):
+def test_a_checkpoint_without_its_actors_is_refused_naming_the_file(tmp_path, refused):
     with np.load(ev.shipped_checkpoint("unicycle"), allow_pickle=False) as z:
         members = {k: z[k] for k in z.files if k != "actors.params"}
     path = tmp_path / "noactors.npz"
     np.savez(path, **members)
-    line = _one_line_refusal(capsys, ["--checkpoint", str(path), "--steps", "3", "--json"])
+    line = refused(ev.main, ["--checkpoint", str(path), "--steps", "3", "--json"])
     assert str(path) in line and "actors.params" in line

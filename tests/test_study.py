@@ -152,26 +152,15 @@ def no_work(monkeypatch):
     monkeypatch.setattr("formation_np.ablation.run_all", first_rollout)   # (main imports it)
 
 
-def _refused(capsys, argv):
-    try:
-        code = main(argv)
-    except SystemExit as e:                 # argparse's own checks exit from inside main
-        code = e.code
-    err = capsys.readouterr().err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert code == 2 and len(lines) == 1 and "Traceback" not in err, (code, err)
-    return lines[0]
-
-
 @pytest.mark.parametrize("flag", ["--ppo", "--runs"])
 @pytest.mark.parametrize("value", ["", "  "])
-def test_an_empty_path_is_refused_naming_its_flag(tmp_path, capsys, no_work, flag, value):
-    line = _refused(capsys, ["--quick", "--out", str(tmp_path / "so"), flag, value])
+def test_an_empty_path_is_refused_naming_its_flag(tmp_path, refused, no_work, flag, value):
+    line = refused(main, ["--quick", "--out", str(tmp_path / "so"), flag, value])
     assert flag in line and "empty" in line
 
 
-def test_a_runs_folder_that_does_not_exist_is_refused(tmp_path, capsys, no_work):
-    line = _refused(capsys, ["--quick", "--out", str(tmp_path / "so"), "--runs", str(tmp_path / "missing")])
+def test_a_runs_folder_that_does_not_exist_is_refused(tmp_path, refused, no_work):
+    line = refused(main, ["--quick", "--out", str(tmp_path / "so"), "--runs", str(tmp_path / "missing")])
     assert "--runs" in line and "missing" in line
 
 
@@ -187,7 +176,7 @@ def test_the_default_runs_folder_absent_is_one_note(tmp_path, capsys, monkeypatc
 @pytest.mark.parametrize("name", ["study.md", "study_noise.png", "study_shape_octagon8.png",
                                   "study_gamma.png"])
 @pytest.mark.parametrize("what, needle", [("symlink", "symlink"), ("folder", "not a regular file")])
-def test_every_output_target_is_checked_before_the_first_rollout(tmp_path, capsys, no_work, name,
+def test_every_output_target_is_checked_before_the_first_rollout(tmp_path, refused, no_work, name,
                                                                  what, needle):
     out, victim = tmp_path / "so", tmp_path / "victim"
     out.mkdir()
@@ -196,16 +185,16 @@ def test_every_output_target_is_checked_before_the_first_rollout(tmp_path, capsy
         (out / name).symlink_to(victim)
     else:
         (out / name).mkdir()
-    line = _refused(capsys, ["--quick", "--out", str(out), "--runs", str(tmp_path)])
+    line = refused(main, ["--quick", "--out", str(out), "--runs", str(tmp_path)])
     assert str(out / name) in line and needle in line
     assert victim.read_text() == "precious"
 
 
-def test_with_train_the_export_targets_are_checked_before_any_training(tmp_path, capsys, no_work):
+def test_with_train_the_export_targets_are_checked_before_any_training(tmp_path, refused, no_work):
     runs, victim = tmp_path / "runs", tmp_path / "victim"
     (runs / "gamma").mkdir(parents=True)
     victim.write_text("precious")
     (runs / "gamma" / "gamma0.99.npz").symlink_to(victim)
-    line = _refused(capsys, ["--quick", "--train", "--out", str(tmp_path / "so"), "--runs", str(runs)])
+    line = refused(main, ["--quick", "--train", "--out", str(tmp_path / "so"), "--runs", str(runs)])
     assert "--runs" in line and "gamma0.99.npz" in line and "symlink" in line
     assert not (tmp_path / "so" / "study_train_runs").exists()
