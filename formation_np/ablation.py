@@ -102,18 +102,31 @@ def check_arm(preset: str, transitions: int, flags) -> None:
         check_bounds(cfg, *_sizes(scenario, cfg))
 
 
-def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants=None) -> None:
-    """Train every (variant, seed) not yet finished, ``jobs`` (>= 1) at a time; ``variants`` maps a
-    name to extra ``formation_np.train`` flags (default: estimated vs true policies). Before the
-    first training starts, every arm's configuration is checked (:func:`check_arm`) and every
-    run folder's files (``RUN_FILES``): ValueError naming the arm or the file."""
-    if int(jobs) != jobs or jobs < 1:
-        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
-    for name, flags in (VARIANTS if variants is None else variants).items():
+def check_runs(preset: str, seeds, transitions: int, out: Path, variants=None) -> None:
+    """What :func:`run_all` checks before its first training: every arm's configuration
+    (:func:`check_arm`) and every run folder's files (``RUN_FILES``); ValueError naming the arm
+    or the file. Call it for every batch of runs a command will start, before the first."""
+    variants = VARIANTS if variants is None else variants
+    for name, flags in variants.items():
         try:
             check_arm(preset, transitions, flags)
         except ValueError as e:
             raise ValueError(f"the {name!r} training (preset {preset}, {transitions} transitions): {e}") from None
+        for seed in seeds:
+            d = out / f"{name}_s{seed}"
+            if d.exists() and not d.is_dir():
+                raise ValueError(f"run folder {d} is a file; remove it or choose another --out")
+            for f in RUN_FILES:
+                cli.check_writable_target(d / f)
+
+
+def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants=None) -> None:
+    """Train every (variant, seed) not yet finished, ``jobs`` (>= 1) at a time; ``variants`` maps a
+    name to extra ``formation_np.train`` flags (default: estimated vs true policies). Before the
+    first training starts, :func:`check_runs`."""
+    if int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    check_runs(preset, seeds, transitions, out, variants)
     todo = []
     for name, flags in (VARIANTS if variants is None else variants).items():
         for seed in seeds:
@@ -128,10 +141,6 @@ def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants
                 cmd += ["--set", "processes=1"]
             if (d / "resume.npz").exists():           # an interrupted run continues where it stopped
                 cmd.append("--resume")
-            if d.exists() and not d.is_dir():
-                raise ValueError(f"run folder {d} is a file; remove it or choose another --out")
-            for f in RUN_FILES:
-                cli.check_writable_target(d / f)
             todo.append((d, cmd))
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     running = []

@@ -530,14 +530,14 @@ def main(argv=None) -> int:
     ap.add_argument("--train", action="store_true",
                     help="train the shape and discount runs missing in OUT/study_train_runs (about 40 min on 2 cores) "
                          "and export them into --runs")
-    ap.add_argument("--jobs", type=cli.positive_int, default=2)
+    ap.add_argument("--jobs", type=cli.int_in(1, 64), default=2, help="trainings at once with --train (1 .. 64)")
     ap.add_argument("--ppo", type=cli.nonempty, default=None, metavar="FILE",
                     help="the JSON of benchmarks/ppo_baseline.py: an off-the-shelf PPO row in the "
                          "random-starts table (its own 100 starts are this study's, seed 0)")
     args = ap.parse_args(argv)
     cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
 
-    from formation_np.ablation import run_all
+    from formation_np.ablation import check_runs, run_all
 
     out, runs = cli.output_dir(args.out), Path(args.runs)
     if args.train:
@@ -548,8 +548,9 @@ def main(argv=None) -> int:
         if args.runs != RUNS:
             raise ValueError(f"--runs {runs} is not a folder (give the folder of the exported runs, "
                              "or --train to make them)")
-        print(f"note: {runs} {'is not a folder' if runs.exists() else 'does not exist'}: the learned rows of the shape and discount tables are "
-              "left out (--train makes them)", file=sys.stderr)
+        what = "is not a folder" if runs.exists() else "does not exist"
+        print(f"note: {runs} {what}: the learned rows of the shape and discount tables are left "
+              "out (--train makes them)", file=sys.stderr)
     for f in output_files(out):                  # refused now, not after minutes of rollouts
         cli.check_writable_target(f, "--out")
     k = 20 if args.quick else 100
@@ -571,8 +572,11 @@ def main(argv=None) -> int:
     gamma_variants = {f"gamma{g}": ["--set", f"gamma={g}"] for g in GAMMAS}
     if args.train:
         full = out / "study_train_runs"          # under --out, like everything this command writes
-        run_all("unicycle", [0], 600_000, args.jobs, full / "gamma", gamma_variants)
-        run_all("unicycle", [0], 300_000, args.jobs, full / "shapes", shape_variants)
+        batches = [(600_000, full / "gamma", gamma_variants), (300_000, full / "shapes", shape_variants)]
+        for transitions, folder, variants in batches:       # both checked before the first starts
+            check_runs("unicycle", [0], transitions, folder, variants)
+        for transitions, folder, variants in batches:
+            run_all("unicycle", [0], transitions, args.jobs, folder, variants)
         export_runs(full, runs)
     for section in (lambda: section_random(k, sc, ppo), lambda: section_noise(k, sc, out),
                     lambda: section_moving(k), lambda: section_links(k, sc)):

@@ -198,3 +198,15 @@ def test_with_train_the_export_targets_are_checked_before_any_training(tmp_path,
     line = refused(main, ["--quick", "--train", "--out", str(tmp_path / "so"), "--runs", str(runs)])
     assert "--runs" in line and "gamma0.99.npz" in line and "symlink" in line
     assert not (tmp_path / "so" / "study_train_runs").exists()
+
+
+def test_with_train_both_batches_of_run_folders_are_checked_before_any_training(tmp_path, refused,
+                                                                                no_work):
+    out, victim = tmp_path / "so", tmp_path / "victim"
+    victim.write_text("precious")
+    arm = out / "study_train_runs" / "shapes" / "hexagon6_s0"    # in the second batch of runs
+    arm.mkdir(parents=True)
+    (arm / "train.log").symlink_to(victim)
+    line = refused(main, ["--quick", "--train", "--out", str(out), "--runs", str(tmp_path / "runs")])
+    assert str(arm / "train.log") in line and "symlink" in line
+    assert not (out / "study_train_runs" / "gamma").exists() and victim.read_text() == "precious"
