@@ -246,14 +246,14 @@ def main(argv=None) -> int:
                     else str(Path(args.out) / f"ablation.{ext}"))
     if args.seeds > MAX_SEEDS:
         raise ValueError(f"--seeds must be at most {MAX_SEEDS}, got {args.seeds}")
+    if args.figure.strip() and Path(args.figure).resolve() == Path(args.json).resolve():
+        raise ValueError(f"--figure and --json name the same file {args.json}: one would replace "
+                         "the other; give two names")
     cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
     out, seeds = cli.output_dir(args.out), list(range(args.seeds))
     cli.output_file(args.figure, "--figure")
     cli.figure_format(args.figure, "--figure")
     cli.output_file(args.json, "--json")
-    if Path(args.figure).resolve() == Path(args.json).resolve():
-        raise ValueError(f"--figure and --json name the same file {args.json}: one would replace "
-                         "the other; give two names")
     try:
         run_all(args.preset, seeds, args.transitions, args.jobs, out)
     except RuntimeError as e:               # a training failed: its log says why

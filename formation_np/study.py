@@ -539,15 +539,16 @@ def main(argv=None) -> int:
 
     from formation_np.ablation import check_runs, run_all
 
-    out, runs = cli.output_dir(args.out), Path(args.runs)
+    runs = Path(args.runs)
+    if not args.train and not runs.is_dir() and args.runs != RUNS:      # (before making --out)
+        raise ValueError(f"--runs {runs} is not a folder (give the folder of the exported runs, "
+                         "or --train to make them)")
+    out = cli.output_dir(args.out)
     if args.train:
         cli.output_dir(runs, "--runs")
         for f in export_files(runs):
             cli.check_writable_target(f, "--runs")
-    elif not runs.is_dir():
-        if args.runs != RUNS:
-            raise ValueError(f"--runs {runs} is not a folder (give the folder of the exported runs, "
-                             "or --train to make them)")
+    elif not runs.is_dir():                      # the default, absent: said in one line
         what = "is not a folder" if runs.exists() else "does not exist"
         print(f"note: {runs} {what}: the learned rows of the shape and discount tables are left "
               "out (--train makes them)", file=sys.stderr)

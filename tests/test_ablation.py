@@ -20,7 +20,7 @@ def test_json_and_figure_naming_one_file_are_refused(tmp_path, refused):
     line = refused(ablation.main, ABL + ["--transitions", "600", "--out", str(out),
                                    "--json", str(same), "--figure", str(tmp_path / "." / "a.png")])
     assert "--figure" in line and "--json" in line and "same file" in line
-    _no_run_started(out)
+    assert not out.exists()                                      # not even --out made
     assert not same.exists()
 
 

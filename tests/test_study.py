@@ -162,6 +162,7 @@ def test_an_empty_path_is_refused_naming_its_flag(tmp_path, refused, no_work, fl
 def test_a_runs_folder_that_does_not_exist_is_refused(tmp_path, refused, no_work):
     line = refused(main, ["--quick", "--out", str(tmp_path / "so"), "--runs", str(tmp_path / "missing")])
     assert "--runs" in line and "missing" in line
+    assert not (tmp_path / "so").exists()                        # not even --out made
 
 
 def test_the_default_runs_folder_absent_is_one_note(tmp_path, capsys, monkeypatch, no_work):
