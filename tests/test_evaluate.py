@@ -131,3 +131,30 @@ def test_the_hard_suite_runs_one_batch_a_family(monkeypatch):
     cfg = EnvConfig(action="acceleration", observation="neighbours")
     out = ev.evaluate_hard(orca(cfg), paper_scenario(), cfg, 3, seed=0, k=5)
     assert calls == [5] * len(FAMILIES) and out["episodes"] == 5 * len(FAMILIES)
+
+
+@pytest.mark.parametrize("policy", ["general", "point", "unicycle"])
+@pytest.mark.parametrize("controller", ["orca", "pd_potential"])
+def test_a_shipped_policy_with_a_classical_controller_is_refused(refused, policy, controller):
+    line = refused(ev.main, ["--policy", policy, "--controller", controller,
+                                      "--steps", "3", "--json"])
+    assert "--policy" in line and controller in line and "--robot" in line
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--scenario", ""], "--scenario"),
+    (["--scenario", " "], "--scenario"),
+    (["--formation", "", "--scenario", "random"], "--formation"),
+])
+def test_an_empty_scenario_or_formation_is_refused_naming_the_flag(refused, argv, flag):
+    line = refused(ev.main, argv + ["--steps", "3", "--json"])
+    assert flag in line and "empty" in line and "scenario file ." not in line
+
+
+def test_a_checkpoint_without_its_actors_is_refused_naming_the_file(tmp_path, refused):
+    with np.load(ev.shipped_checkpoint("unicycle"), allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files if k != "actors.params"}
+    path = tmp_path / "noactors.npz"
+    np.savez(path, **members)
+    line = refused(ev.main, ["--checkpoint", str(path), "--steps", "3", "--json"])
+    assert str(path) in line and "actors.params" in line
