@@ -68,10 +68,8 @@ TRAIN = [
     (SMOKE, 2, "best.npz exists and is not a regular file", "dir:run/best.npz"),
     (SMOKE, 2, "refusing to use it as a lock", "link:run/.lock"),
     (SMOKE, 2, "episodes.csv is a symlink", "link:run/episodes.csv"),
-    pytest.param(SMOKE + ["--blas-threads", "99999999999999999999"], 2, "--blas-threads",
-                 marks=pytest.mark.xfail(strict=True, reason="traceback: ctypes OverflowError in runtime.set_threads")),
-    pytest.param(SMOKE + ["--transitions", "99999999999999999999"], 2, "--transitions",
-                 marks=pytest.mark.xfail(strict=True, reason="the message names '--set: total_transitions', not --transitions")),
+    pytest.param(SMOKE + ["--blas-threads", "99999999999999999999"], 2, "--blas-threads"),
+    (SMOKE + ["--transitions", "99999999999999999999"], 2, "--transitions"),
 ]
 EVALUATE = [
     (["--episodes", "0"], 2, "--episodes"),
@@ -105,21 +103,16 @@ EVALUATE = [
     (["--scenario", "{tmp}/fifo.json"], 2, "fifo.json", "fifo:fifo.json"),
     (["--scenario", "{tmp}/nan.json"], 2, "nan.json", 'text:nan.json={"initial_positions": [[0, 0], [1, 1], '
      '[2, 2], [3, 3]], "offsets": [[NaN, 0], [1, 0], [0, 1], [1, 1]]}'),
-    pytest.param(["--scenario", "{tmp}/dup.json", "--episodes", "1", "--steps", "3", "--json"], 2, "offsets",
+    (["--scenario", "{tmp}/dup.json", "--episodes", "1", "--steps", "3", "--json"], 2, "offsets",
                  'text:dup.json={"initial_positions": [[-2, -2], [2, 2], [-2, 2], [2, -2]], '
                  '"offsets": [[1.5, 1.5], [-1.5, 1.5], [1.5, -1.5], [-1.5, -1.5]], '
-                 '"offsets": [[9, 9], [-9, 9], [9, -9], [-9, -9]]}',
-                 marks=pytest.mark.xfail(strict=True, reason="a key given twice: the second is used, exit 0")),
-    pytest.param(["--scenario", "{tmp}/big.json"], 2, "big.json",
+                 '"offsets": [[9, 9], [-9, 9], [9, -9], [-9, -9]]}'),
+    (["--scenario", "{tmp}/big.json"], 2, "big.json",
                  'text:big.json={"initial_positions": [[-2, -2], [2, 2], [-2, 2], [2, -2]], '
-                 '"offsets": [[1.5, 1.5], [-1.5, 1.5], [1.5, -1.5], [-1.5, -1.5]], "reference": [' + "9" * 5000 + ', 0, 0]}',
-                 marks=pytest.mark.xfail(strict=True, reason="Python's 4300-digit message, naming neither the file nor the key")),
-    pytest.param(["--scenario", ""], 2, "--scenario",
-                 marks=pytest.mark.xfail(strict=True, reason="says 'scenario file . does not exist'")),
-    pytest.param(["--scenario", "random", "--formation", ""], 2, "--formation",
-                 marks=pytest.mark.xfail(strict=True, reason="says 'scenario file . does not exist'")),
-    pytest.param(["--scenario", "random", "--seed", "99999999999999999999999"], 2, "--seed",
-                 marks=pytest.mark.xfail(strict=True, reason="the message names link_seed, an EnvConfig field")),
+                 '"offsets": [[1.5, 1.5], [-1.5, 1.5], [1.5, -1.5], [-1.5, -1.5]], "reference": [' + "9" * 5000 + ', 0, 0]}'),
+    (["--scenario", ""], 2, "--scenario"),
+    (["--scenario", "random", "--formation", ""], 2, "--formation"),
+    (["--scenario", "random", "--seed", "99999999999999999999999"], 2, "--seed"),
     # not a row until the lead's fix: today it runs ~100 minutes of rollouts before answering
     # (["--controller", "orca", "--scenario", "hard", "--episodes", "16000"], 2, "bound"),
 ]
@@ -140,8 +133,7 @@ REPRODUCE = [
     (["--fig", "7", "--out", "/dev/null"], 2, "is a file"),
     (["--fig", "7", "--out", "{tmp}/o"], 2, "is not a regular file", "dir:o/fig7_trajectories.png"),
     (["--fig", "gif", "--out", "{tmp}/o"], 2, "symlink", "link:o/crossing.gif"),
-    pytest.param(["--fig", "2", "--window", "99999999999999999999", "--out", "{tmp}/o"], 2, "--window",
-                 marks=pytest.mark.xfail(strict=True, reason="traceback: OverflowError in plots.moving_average")),
+    (["--fig", "2", "--window", "99999999999999999999", "--out", "{tmp}/o"], 2, "--window"),
     (["--fig", "1", "--out", "{tmp}/o"], 0, "fig1_formation.png"),
 ]
 ABL = ["--preset", "smoke", "--seeds", "1", "--transitions", "600", "--out", "{tmp}/runs"]
@@ -159,8 +151,7 @@ ABLATION = [
     (ABL + ["--json", "{tmp}/d"], 2, "is a folder", "dir:d"),
     (ABL + ["--figure", "/proc/x.png"], 2, "--figure's folder"),
     (ABL[:-1] + ["{tmp}/r2"], 2, "train.log is a symlink", "link:r2/estimated_s0/train.log"),
-    pytest.param(ABL + ["--transitions", "99999999999999999999"], 2, "--transitions",
-                 marks=pytest.mark.xfail(strict=True, reason="passes ablation's check, the trainings start and fail: exit 1")),
+    (ABL + ["--transitions", "99999999999999999999"], 2, "--transitions"),
     (["--out", "{tmp}/f"], 2, "is a file", "file:f"),
 ]
 STUDY = [
@@ -180,8 +171,7 @@ BENCH = [
     (["--learner", "shared", "--agents", "99999999999999999999"], 2, "--agents"),
     (["--agents", "nan"], 2, "--agents"),
     (["--json=1"], 2, "--json"),
-    pytest.param(["--blas-threads", "99999999999999999999"], 2, "--blas-threads",
-                 marks=pytest.mark.xfail(strict=True, reason="traceback: ctypes OverflowError in runtime.set_threads")),
+    (["--blas-threads", "99999999999999999999"], 2, "--blas-threads"),
     (["--blas-threads", "0"], 2, "--blas-threads"),
 ]
 PACKAGE = [
