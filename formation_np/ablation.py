@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from formation_np import cli
+from formation_np.resume import StopSignals, TrainingStopped
 from formation_np.train import episode_rewards, read_log
 
 #: estimated policies (Eq. 13), the others' true target policies (plain MADDPG), and no knowledge
@@ -144,22 +146,54 @@ def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants
             todo.append((d, cmd))
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     running = []
-    while todo or running:
-        while todo and len(running) < jobs:
-            d, cmd = todo.pop(0)
-            d.mkdir(parents=True, exist_ok=True)
-            log = cli.open_nofollow(d / "train.log", "w")
-            running.append((d, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log))
-            print(f"started {d.name}", flush=True)
-        time.sleep(2)
-        for item in list(running):
-            d, proc, log = item
-            if proc.poll() is not None:
-                log.close()
-                running.remove(item)
-                print(f"finished {d.name} (exit {proc.returncode})", flush=True)
-                if proc.returncode != 0:
-                    raise RuntimeError(f"training {d.name} failed; see {d / 'train.log'}")
+    stop = StopSignals()         # SIGTERM / the first Ctrl-C: stop the trainings, which save
+    try:
+        with stop:
+            while (todo or running) and stop.requested is None:
+                while todo and len(running) < jobs:
+                    d, cmd = todo.pop(0)
+                    d.mkdir(parents=True, exist_ok=True)
+                    log = cli.open_nofollow(d / "train.log", "w")
+                    running.append((d, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log))
+                    print(f"started {d.name}", flush=True)
+                for _ in range(20):                      # 2 s, cut short by a stop
+                    if stop.requested is not None:
+                        break
+                    time.sleep(0.1)
+                for item in list(running):
+                    d, proc, log = item
+                    if proc.poll() is not None:
+                        log.close()
+                        running.remove(item)
+                        print(f"finished {d.name} (exit {proc.returncode})", flush=True)
+                        if proc.returncode - 128 in (signal.SIGINT, signal.SIGTERM):
+                            stop.requested = proc.returncode - 128    # a Ctrl-C to the whole group
+                        elif proc.returncode != 0:
+                            raise RuntimeError(f"training {d.name} failed; see {d / 'train.log'}")
+            if stop.requested is not None:
+                _stop_all(running)
+                name = signal.Signals(stop.requested).name
+                raise TrainingStopped(f"{name}: the trainings saved their state and stopped; the "
+                                      "same command goes on where they stood", None, None, stop.requested)
+    finally:
+        _stop_all(running)       # an error or a second Ctrl-C: no training is left running
+
+
+def _stop_all(running: list, grace: float = 60.0) -> None:
+    """SIGTERM to every training still running (each saves its resume.npz and stops after a
+    vector step: see formation_np.train), then wait up to ``grace`` seconds, then SIGKILL."""
+    for _, proc, _ in running:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    end = time.monotonic() + grace
+    for _, proc, log in running:
+        try:
+            proc.wait(timeout=max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
+    running.clear()
 
 
 def _finite_or_none(text):

@@ -71,9 +71,14 @@ def guard(prog: str, body, *args, **kwargs) -> int:
     """Run ``body(*args, **kwargs)`` (a CLI's work, returning its exit code) and turn bad input
     into one line on stderr and exit 2: ValueError and TypeError (the library's answer to a bad
     argument), OSError (a path that cannot be read or written: the message names the path),
-    RecursionError (absurdly deep JSON)."""
+    RecursionError (absurdly deep JSON). A stop the command did not handle itself (Ctrl-C, or a
+    :class:`formation_np.resume.TrainingStopped` with its ``signum``) is one line ``stopped: ...``
+    and exit 128 + the signal's number, as a shell reports it."""
     try:
         return body(*args, **kwargs)
+    except KeyboardInterrupt as e:
+        print(f"stopped: {e or 'interrupted'}", file=sys.stderr)
+        return 128 + int(getattr(e, "signum", 2))           # 2: SIGINT
     except (ValueError, TypeError) as e:
         return fail(prog, e)
     except OSError as e:

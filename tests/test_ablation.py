@@ -54,3 +54,60 @@ def test_run_all_refuses_an_arm_train_would_refuse_naming_it(tmp_path):
         ablation.run_all("smoke", [0], 600, 1, out,
                          {"good": [], "bad": ["--no-estimation", "--set", "gamma=5"]})
     assert not out.exists()
+
+
+def _descendants(pid):
+    out = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{task}/children") as f:
+            for kid in map(int, f.read().split()):
+                out += [kid] + _descendants(kid)
+    return out
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in "ZX"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="reads /proc: Linux only")
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGINT"])
+def test_a_stop_stops_every_training_and_says_how_to_go_on(tmp_path, name):
+    """SIGTERM or Ctrl-C to ablation: its trainings save their state and end, then ablation
+    says so in one line and exits 128 + the signal (SIGTERM left both trainings running as
+    orphans, exit 143 with nothing said; Ctrl-C gave a traceback)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    out = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-m", "formation_np.ablation", *ABL[:4], "--jobs", "2",
+                             "--transitions", "400000", "--out", str(out), "--json",
+                             str(tmp_path / "a.json"), "--figure", str(tmp_path / "a.png")],
+                            cwd=Path(ablation.__file__).resolve().parents[1], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().startswith("started") and proc.stdout.readline().startswith("started")
+        trainings = _descendants(proc.pid)
+        deadline = time.monotonic() + 60
+        while not all((out / f"{arm}_s0" / "episodes.csv").is_file() for arm in ("estimated", "true")):
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.1)
+        proc.send_signal(getattr(signal, name))
+        rc = proc.wait(timeout=60)
+        err = proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 128 + getattr(signal, name), (rc, err)
+    assert len(lines) == 1 and lines[0].startswith("stopped:") and "same command" in lines[0], err
+    assert trainings and not [p for p in trainings if _alive(p)], "a training was left running"
+    assert all((out / f"{arm}_s0" / "resume.npz").is_file() for arm in ("estimated", "true"))
