@@ -62,29 +62,15 @@ def _train(args, run_dir: Path, argv) -> int:
     """--train: the policy's preset trained into ``run_dir`` as the train CLI does it (BLAS
     threads, exit codes 3 / 4 / 128 + signal, the line saying how to go on); 0 when done."""
     from formation_np.config import preset
-    from formation_np.maddpg import NonFiniteLossError
-    from formation_np.parallel import WorkerError
     from formation_np.runtime import cli_default
-    from formation_np.train import TrainingStopped, train
+    from formation_np.train import train_for_cli
     cli_default(None)                # one BLAS thread: the approximators' worker has the other core
     words = list(sys.argv[1:] if argv is None else argv)
     again = shlex.join(["python", "-m", "formation_np.reproduce", *words]
                        + ([] if args.resume else ["--resume"]))
-    try:
-        train(preset(args.policy), seed=args.seed, out_dir=run_dir, resume=args.resume,
-              progress=lambda s: print(s, flush=True))
-    except NonFiniteLossError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 3
-    except WorkerError as e:
-        hint = f"; go on with {again}" if (run_dir / "resume.npz").is_file() else ""
-        print(f"error: {e}{hint}", file=sys.stderr)
-        return 4
-    except TrainingStopped as e:
-        hint = f"; go on with {again}" if e.saved is not None else ""
-        print(f"stopped: {e}{hint}", file=sys.stderr)
-        return 128 + int(e.signum)
-    return 0
+    _, code = train_for_cli(f"go on with {again}", run_dir, preset(args.policy), seed=args.seed,
+                            out_dir=run_dir, resume=args.resume, progress=lambda s: print(s, flush=True))
+    return code
 
 
 @cli.one_line_errors("python -m formation_np.reproduce")

@@ -384,6 +384,27 @@ def main(argv=None) -> int:
     return cli.guard(prog, _run, args)
 
 
+def train_for_cli(go_on: str, out: Path, *args, **kwargs):
+    """:func:`train` ``(*args, **kwargs)`` as a command line runs it: (result, 0), or (None, exit
+    code) after one line on stderr: 3 a non-finite loss, 4 a failed worker, 128 + the signal a
+    stop. ``go_on`` (say, "resume with --resume --out DIR") ends the line when ``out`` holds a
+    state to go on from."""
+    try:
+        return train(*args, **kwargs), 0
+    except NonFiniteLossError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return None, 3
+    except WorkerError as e:
+        # resume.npz, written at every evaluation, is a consistent state to go on from
+        hint = f"; {go_on}" if (out / "resume.npz").is_file() else ""
+        print(f"error: {e}{hint}", file=sys.stderr)
+        return None, 4
+    except TrainingStopped as e:
+        hint = f"; {go_on}" if e.saved is not None else ""
+        print(f"stopped: {e}{hint}", file=sys.stderr)
+        return None, 128 + int(e.signum)
+
+
 def _run(args) -> int:
     from formation_np.runtime import cli_default
     cfg, scenario = build_config(args)
@@ -397,21 +418,11 @@ def _run(args) -> int:
     unit = "robot-transitions" if cfg.learner == "shared" else "transitions"
     print(f"training preset {args.preset!r} (seed {args.seed}) into {out}: "
           f"{cfg.total_transitions} {unit}, robot {cfg.env.robot}, learner {cfg.learner}", flush=True)
-    try:
-        res = train(cfg, scenario, args.seed, out, args.resume,
-                    progress=lambda s: print(s, flush=True), save_replay=args.save_replay)
-    except NonFiniteLossError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 3
-    except WorkerError as e:
-        # resume.npz, written at every evaluation, is a consistent state to go on from
-        hint = f"; resume with --resume --out {out}" if (out / "resume.npz").is_file() else ""
-        print(f"error: {e}{hint}", file=sys.stderr)
-        return 4
-    except TrainingStopped as e:
-        hint = f"; resume with --resume --out {out}" if e.saved is not None else ""
-        print(f"stopped: {e}{hint}", file=sys.stderr)
-        return 128 + int(e.signum)
+    res, code = train_for_cli(f"resume with --resume --out {out}", out, cfg, scenario, args.seed,
+                              out, args.resume, progress=lambda s: print(s, flush=True),
+                              save_replay=args.save_replay)
+    if res is None:
+        return code
     fs = res.first_success
     print(cli.dumps({"seconds": round(res.seconds, 1), "episodes": len(res.episodes),
                      "first_success_transitions": fs["transitions"] if fs else None,

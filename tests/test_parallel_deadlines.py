@@ -109,6 +109,19 @@ def test_a_worker_that_never_starts_is_the_one_process_fallback_within_the_deadl
     agent.update(_batch(np.random.default_rng(1)))
 
 
+def _end(proc, worker) -> None:
+    """After a test: the training and its worker gone, whatever the code under test did."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    proc.stderr.close()
+    if worker is not None:
+        try:
+            os.kill(worker, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
 def _children(pid: int) -> list[int]:
     out = []
     for task in os.listdir(f"/proc/{pid}/task"):
@@ -150,15 +163,7 @@ def test_the_train_cli_with_a_stopped_worker_honours_a_stop_in_seconds_with_exit
         took = time.monotonic() - t0
         err = proc.stderr.read()
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stderr.close()
-        if worker is not None:
-            try:
-                os.kill(worker, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        _end(proc, worker)
     assert took < 8.0, took
     assert rc == 4, (rc, err)
     lines = [ln for ln in err.splitlines() if ln.strip()]
@@ -244,15 +249,7 @@ def test_a_stop_while_the_worker_starts_ends_the_run_in_one_line_and_kills_the_w
         time.sleep(0.2)
         left = os.path.exists(f"/proc/{worker}") and not _zombie(worker)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stderr.close()
-        if worker is not None:
-            try:
-                os.kill(worker, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        _end(proc, worker)
     assert took < 8.0, took
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in err, err
