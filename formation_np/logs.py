@@ -60,10 +60,12 @@ class CsvLog:
 
     ``resume_at``: None starts a new log (truncating an old one); an int keeps the complete rows
     of the existing log whose ``transitions`` <= resume_at (rows written after the checkpoint
-    the run resumes from would otherwise appear twice), rewritten atomically, then appends."""
+    the run resumes from would otherwise appear twice), rewritten atomically, then appends;
+    ``kept`` is how many it kept."""
 
     def __init__(self, path: Path, columns: list, resume_at: int | None = None):
         self.path, self.columns = Path(path), list(columns)
+        self.kept = 0                    # the rows kept from an existing log (resume_at)
         if resume_at is not None and self.path.exists():
             self._cut_back(resume_at)
             self.file = cli.open_nofollow(self.path, "a")
@@ -89,6 +91,7 @@ class CsvLog:
         t = self.columns.index("transitions")
         keep = [row for row in lines[1:] if len(row) == len(self.columns)     # drops a cut-off line
                 and _is_number(row[t]) and float(row[t]) <= resume_at]
+        self.kept = len(keep)
         tmp = self.path.parent / f".{self.path.name}.{os.getpid()}.tmp.csv"
         with cli.open_nofollow(tmp, "w") as f:
             csv.writer(f).writerows([self.columns] + keep)

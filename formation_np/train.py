@@ -245,6 +245,9 @@ def _train_agent(agent, cfg, scenario, seed, out, resume, progress, progress_eve
     if out is not None:
         at = loop.transitions if resume else None
         ep_log = CsvLog(out / "episodes.csv", EPISODE_COLUMNS, at)
+        if resume and ep_log.kept != loop.episodes:          # a log deleted or cut short by hand
+            progress(f"note: episodes.csv holds {ep_log.kept} episodes up to the checkpoint, which "
+                     f"counts {loop.episodes}: the learning curve has a gap there")
         try:
             ev_log = CsvLog(out / "evals.csv", eval_columns(cfg), at)
         except BaseException:
@@ -352,6 +355,8 @@ def build_config(args) -> tuple[TrainConfig, Scenario]:
             part, name = key.split(".", 1)
             changes.setdefault(part, {})[name] = value
         else:
+            if key == "policy_estimation" and args.no_estimation and value:
+                raise ValueError("--no-estimation and --set policy_estimation=true contradict each other: give one")
             changes[key] = value
     try:
         cfg = cfg.replace(**changes)

@@ -169,3 +169,28 @@ def test_the_counters_of_real_runs_pass_the_progress_checks(tmp_path, n_envs, ev
     train(cfg, seed=1, out_dir=tmp_path, progress=quiet)
     train(cfg.replace(total_transitions=total + 2 * n_envs), seed=1, out_dir=tmp_path, resume=True,
           progress=quiet)
+
+
+@pytest.mark.parametrize("damage", [None, "deleted", "cut"])
+def test_a_resume_says_when_episodes_csv_has_lost_rows(run, tmp_path, damage):
+    """The learning curve is cut back to the checkpoint on resume; a log deleted or cut short by
+    hand left a silent gap: now one note line says so (and nothing when the log is whole)."""
+    import shutil
+    d = tmp_path / "r"
+    shutil.copytree(run, d)
+    log = d / "episodes.csv"
+    if damage == "deleted":
+        log.unlink()
+    elif damage == "cut":
+        rows = log.read_text().splitlines()
+        log.write_text("\n".join(rows[: len(rows) // 2]) + "\n")
+    lines = []
+    train(CFG.replace(total_transitions=480), seed=3, out_dir=d, resume=True, progress=lines.append)
+    notes = [ln for ln in lines if ln.startswith("note: episodes.csv")]
+    assert len(notes) == (damage is not None), lines
+
+
+def test_contradicting_estimation_flags_are_refused(capsys):
+    rc = train_mod.main(["--preset", "smoke", "--no-estimation", "--set", "policy_estimation=true"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "contradict" in err and len(err.strip().splitlines()) == 1
