@@ -109,6 +109,15 @@ def test_a_worker_that_never_starts_is_the_one_process_fallback_within_the_deadl
     agent.update(_batch(np.random.default_rng(1)))
 
 
+def _two_process_training(out):
+    """A long smoke training into ``out`` with its approximators' worker (the train CLI)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "formation_np.train", "--preset", "smoke", "--transitions",
+         "400000", "--out", str(out), "--set", "hidden=[8,8]", "--set", "processes=2"],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True)
+
+
 def _end(proc, worker) -> None:
     """After a test: the training and its worker gone, whatever the code under test did."""
     if proc.poll() is None:
@@ -134,12 +143,7 @@ def _children(pid: int) -> list[int]:
 def test_the_train_cli_with_a_stopped_worker_honours_a_stop_in_seconds_with_exit_4(
         tmp_path, signals):
     out = tmp_path / "run"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "formation_np.train", "--preset", "smoke", "--transitions",
-         "400000", "--out", str(out), "--set", "hidden=[8,8]", "--set", "processes=2"],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    worker = None
+    proc, worker = _two_process_training(out), None
     try:
         deadline = time.monotonic() + 120
         while not (out / "resume.npz").is_file():       # the first evaluation has saved
@@ -220,12 +224,7 @@ def test_a_stop_while_the_worker_starts_ends_the_run_in_one_line_and_kills_the_w
     behind (SIGTERM killed the main process silently, leaving the stopped worker orphaned;
     Ctrl-C printed a traceback)."""
     out = tmp_path / "run"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "formation_np.train", "--preset", "smoke", "--transitions",
-         "400000", "--out", str(out), "--set", "hidden=[8,8]", "--set", "processes=2"],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    worker = None
+    proc, worker = _two_process_training(out), None
     try:
         deadline = time.monotonic() + 60
         while worker is None:
