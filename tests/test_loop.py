@@ -270,6 +270,7 @@ def test_after_a_resume_without_the_replay_updates_wait_for_the_refill():
     assert learner.acts == 5 and counts == [0, 0, 0, 2, 2]          # 0, 8, 16 stored: wait; 24: go
 
 
+@pytest.mark.breaks
 def test_after_a_restart_the_next_action_sees_the_new_episodes_first_observation():
     """Every action of the loop is computed from the observation of the state the environments
     are in: after a restart, the new episode's first observation (t = 0), not the old episode's
