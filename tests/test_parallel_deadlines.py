@@ -34,9 +34,17 @@ def _batch(rng, S=32):
                  (rng.random((S, N)) < 0.1).astype(float))
 
 
+def _state(pid: int) -> str:
+    """The process's state letter from /proc (T stopped, Z zombie, ...); "X" once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return "X"
+
+
 def _stopped(pid: int) -> bool:
-    with open(f"/proc/{pid}/stat") as f:
-        return f.read().rsplit(")", 1)[1].split()[0] in "Tt"
+    return _state(pid) in "Tt"
 
 
 def test_a_stopped_worker_is_a_worker_error_at_the_reply_deadline():
@@ -118,6 +126,20 @@ def _two_process_training(out):
         stderr=subprocess.PIPE, text=True)
 
 
+def _signal_and_wait(proc, names) -> tuple:
+    """Send the signals ``names`` 0.3 s apart and wait for the end: (exit code, seconds from the
+    first signal, stderr); a failure if it has not ended within 20 s."""
+    t0 = time.monotonic()
+    for name in names:
+        proc.send_signal(getattr(signal, name))
+        time.sleep(0.3)
+    try:
+        rc = proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"{list(names)} not honoured within 20 s")
+    return rc, time.monotonic() - t0, proc.stderr.read()
+
+
 def _end(proc, worker) -> None:
     """After a test: the training and its worker gone, whatever the code under test did."""
     if proc.poll() is None:
@@ -156,16 +178,7 @@ def test_the_train_cli_with_a_stopped_worker_honours_a_stop_in_seconds_with_exit
         os.kill(worker, signal.SIGSTOP)
         time.sleep(0.5)                    # the main process is now blocked on the worker
         assert _stopped(worker)
-        t0 = time.monotonic()
-        for name in signals:
-            proc.send_signal(getattr(signal, name))
-            time.sleep(0.3)
-        try:
-            rc = proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"{signals} not honoured within 20 s with a stopped worker")
-        took = time.monotonic() - t0
-        err = proc.stderr.read()
+        rc, took, err = _signal_and_wait(proc, signals)
     finally:
         _end(proc, worker)
     assert took < 8.0, took
@@ -237,16 +250,9 @@ def test_a_stop_while_the_worker_starts_ends_the_run_in_one_line_and_kills_the_w
             else:
                 time.sleep(0.002)
         time.sleep(0.5)
-        t0 = time.monotonic()
-        proc.send_signal(getattr(signal, name))
-        try:
-            rc = proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"{name} not honoured within 20 s while the worker starts")
-        took = time.monotonic() - t0
-        err = proc.stderr.read()
+        rc, took, err = _signal_and_wait(proc, [name])
         time.sleep(0.2)
-        left = os.path.exists(f"/proc/{worker}") and not _zombie(worker)
+        left = _state(worker) not in "ZX"
     finally:
         _end(proc, worker)
     assert took < 8.0, took
@@ -266,9 +272,3 @@ def _runs_the_worker(pid: int) -> bool:
         return False
 
 
-def _zombie(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] in "ZX"
-    except FileNotFoundError:
-        return True
