@@ -170,8 +170,7 @@ def run_all(preset: str, seeds, transitions: int, jobs: int, out: Path, variants
                             stop.requested = proc.returncode - 128    # a Ctrl-C to the whole group
                         elif proc.returncode != 0:
                             raise RuntimeError(f"training {d.name} failed; see {d / 'train.log'}")
-            if stop.requested is not None:
-                _stop_all(running)
+            if stop.requested is not None:    # (finally stops them before this reaches the caller)
                 name = signal.Signals(stop.requested).name
                 raise TrainingStopped(f"{name}: the trainings saved their state and stopped; the "
                                       "same command goes on where they stood", None, None, stop.requested)
