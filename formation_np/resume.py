@@ -156,9 +156,6 @@ def load_state(path: Path, cfg: TrainConfig, agent, env: FormationEnv, buf: Repl
     if meta.get("n_agents") != env.N or meta.get("obs_dim") != env.obs_dim:
         raise ValueError(f"{path} is for {meta.get('n_agents')} robots observing {meta.get('obs_dim')} "
                          f"numbers; this scenario has {env.N} robots observing {env.obs_dim}")
-    for key in ("rng_state", "transitions", "episodes"):
-        if key not in meta:
-            raise ValueError(f"{path} has no {key!r}: not a resumable checkpoint")
     # every meta key and the task, after the configuration and size checks (their messages first)
     meta = resume_checks.check_resume_meta(meta, path, env.scenario, seed)
     resume_checks.check_progress(meta, path, cfg)
@@ -171,7 +168,7 @@ def load_state(path: Path, cfg: TrainConfig, agent, env: FormationEnv, buf: Repl
     loop = LoopState(obs=None, ep_ret=np.zeros(env.B), transitions=meta["transitions"],
                      episodes=meta["episodes"])
     loop.next_eval = meta.get("next_eval") or (loop.transitions // cfg.eval_every + 1) * cfg.eval_every
-    exact = "loop.obs" in arrays and meta.get("n_envs") == env.B
+    exact = "loop.obs" in arrays and "n_envs" in meta      # (check_progress: n_envs == env.B)
     if exact:
         state = {k[4:]: v for k, v in arrays.items() if k.startswith("env.")}
         state.update(meta.get("env_generators") or {})

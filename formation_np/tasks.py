@@ -243,13 +243,12 @@ class TaskWorld:
         actuation noise is added here, and the applied action returned).
 
         Returns (next_obs (R, O), reward (R,), terminal (R,), ended (E,), info) with info
-        "applied" (R, A) the noisy actions, "nearest" (R,) m, "collided" (R,), and per group
-        "transitions": (obs, applied, reward, next_obs, terminal, nbr, mask, next_nbr,
+        "collided" (R,), and per group "transitions": (obs, applied, reward, next_obs, terminal, nbr, mask, next_nbr,
         next_mask) arrays (B, N, ...) for :meth:`NeighbourhoodReplay.add_world`."""
         actions = np.asarray(actions, float)
         if actions.shape != (self.R, self.act_dim):
             raise ValueError(f"actions must have shape (R, A) = ({self.R}, {self.act_dim}), got {actions.shape}")
-        out = {k: [] for k in ("obs", "rew", "term", "ended", "applied", "nearest", "collided")}
+        out = {k: [] for k in ("obs", "rew", "term", "ended", "collided")}
         transitions = []
         for gi, (g, (rs, _)) in enumerate(zip(self.groups, self._slices())):
             env = g.env
@@ -264,10 +263,9 @@ class TaskWorld:
                                 env.neighbour_mask.copy()))
             self._obs[gi] = o2
             for key, v in (("obs", o2.reshape(-1, self.obs_dim)), ("rew", r.reshape(-1)),
-                           ("term", term.reshape(-1)), ("ended", ended), ("applied", a.reshape(-1, 2)),
-                           ("nearest", info["nearest"].reshape(-1)), ("collided", info["collided"].reshape(-1))):
+                           ("term", term.reshape(-1)), ("ended", ended),
+                           ("collided", info["collided"].reshape(-1))):
                 out[key].append(v)
         cat = {k: np.concatenate(v) for k, v in out.items()}
-        info = {"applied": cat["applied"], "nearest": cat["nearest"], "collided": cat["collided"],
-                "transitions": transitions}
+        info = {"collided": cat["collided"], "transitions": transitions}
         return cat["obs"], cat["rew"], cat["term"], cat["ended"], info

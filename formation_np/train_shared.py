@@ -30,13 +30,13 @@ import numpy as np
 from formation_np import checkpoint, cli
 from formation_np.config import TaskConfig, TrainConfig
 from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
+from formation_np.logs import EPISODE_COLUMNS
 from formation_np.replay import NeighbourhoodReplay
 from formation_np.scenario import paper_scenario
 from formation_np.shared import SharedMADDPG
 from formation_np.tasks import TaskWorld, draw_start, random_task, start_box
 
 VALIDATION_SEED = 2024
-EPISODE_COLUMNS = ["episode", "transitions", "reward", "collided"]
 EVAL_COLUMNS = ["val_success", "val_success_static", "val_success_moving", "val_final_error_mean",
                 "val_min_pair", "val_steady_speed_rms", "val_action_sign_flip_rate",
                 "val_path_length_ratio", "paper_final_error_max", "paper_min_pair", "paper_strict",
