@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from formation_np import cli
-from formation_np.config import EnvConfig, preset
+from formation_np.config import LEARNERS, EnvConfig, preset
 from formation_np.env import FormationEnv
 from formation_np.evaluate import print_report
 from formation_np.maddpg import MADDPG
@@ -293,7 +293,6 @@ def _timer(fn, spent: dict, kind: str):
     return timed
 
 
-@cli.one_line_errors("python -m formation_np.bench")
 def time_learner(learner: str, n_agents: int, steps: int, warmup: int = 30, seed: int = 0) -> dict:
     """ms per update of ``learner`` ("maddpg" | "shared") for N = ``n_agents`` unicycles, in one
     process, float32, 2 x 64 hidden. Both see the same data per update: S = 256 joint
@@ -343,6 +342,7 @@ def _n_robot_scenario(n: int):
     return Scenario(initial_positions=3.0 * ring * max(1.0, n / 6), offsets=1.5 * ring * max(1.0, n / 6))
 
 
+@cli.one_line_errors("python -m formation_np.bench")
 def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog="python -m formation_np.bench", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -351,7 +351,7 @@ def main(argv=None) -> int:
     ap.add_argument("--blas-threads", type=cli.blas_threads, default=None, help="BLAS threads (default as in training: 1)")
     ap.add_argument("--phases", action="store_true",
                     help="only the update at the reference size, stage by stage (us, medians; in one process)")
-    ap.add_argument("--learner", default=None, choices=["maddpg", "shared"],
+    ap.add_argument("--learner", default=None, choices=LEARNERS,
                     help="only the update of this learner (one process) at --agents robots")
     ap.add_argument("--agents", type=cli.int_in(2, 64), default=None,
                     help="N robots (2..64) for --learner (default 4); given alone, it times the "

@@ -18,3 +18,12 @@ def test_agents_alone_times_the_maddpg_learner_at_that_size(capsys):
     (["--phases", "--agents", "8"], "--phases"), (["--phases", "--learner", "shared"], "--phases")])
 def test_options_it_would_not_use_or_out_of_range_are_refused(refused, argv, needle):
     assert needle in refused(bench.main, argv + ["--quick"])     # (and nothing timed)
+
+
+def test_bad_input_met_while_timing_is_one_line_and_exit_2(refused, monkeypatch):
+    """main() is the function behind the one-line errors (the decorator once sat on
+    time_learner, leaving main to crash on the int it returned)."""
+    def bad(*args, **kwargs):
+        raise ValueError("a learner that cannot be built")
+    monkeypatch.setattr(bench, "time_learner", bad)
+    assert "cannot be built" in refused(bench.main, ["--agents", "3", "--quick"])
