@@ -239,6 +239,8 @@ class FormationEnv:
         self.prev_err = np.zeros((B, N))   # ||p^d_i - p_i|| before the step (progress reward)
         self._obs_terms = (observation_terms(N, self.config.observation, self.config.robot)
                            if self.config.observation != "local" else None)
+        self._slices = observation_slices(N, self.config.observation, self.config.robot,
+                                          self.config.k_nearest)    # one robot's entries, by name
         self._obs_dim = self.obs_dim
         self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
         self._set_frame()
@@ -248,16 +250,13 @@ class FormationEnv:
     @property
     def obs_dim(self) -> int:
         """O, the length of one robot's observation."""
-        cfg = self.config
-        sl = observation_slices(self.N, cfg.observation, cfg.robot, cfg.k_nearest)
-        return max(s.stop for s in sl.values())
+        return max(s.stop for s in self._slices.values())
 
     act_dim = 2
 
     def obs_slices(self) -> dict:
         """Name -> slice of one robot's observation in this world (:func:`observation_slices`)."""
-        cfg = self.config
-        return observation_slices(self.N, cfg.observation, cfg.robot, cfg.k_nearest)
+        return dict(self._slices)
 
     # ---- reset ----------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None,
@@ -589,7 +588,7 @@ class FormationEnv:
         rel_v = vel[rows, nbr] - vel[:, :, None]
         cs = (self._frame[0][idx], self._frame[1][idx])                   # (B, N) each
         back = (cs[0][..., None], -cs[1][..., None])                      # rotation by -theta_ci
-        sl = observation_slices(N, "local", cfg.robot, k)
+        sl = self._slices
         obs = np.zeros((B, N, self._obs_dim))
         obs[..., sl["q"]] = rotate(self.q[idx], None, (cs[0], -cs[1]))
         obs[..., sl["error"]] = rotate(self.p_des[idx] - p, None, (cs[0], -cs[1]))
