@@ -78,12 +78,11 @@ def learner_shapes(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: in
 
     Each network block is (K, P) with P = sum over layers of (in + 1) out (weights and biases,
     :class:`formation_np.nn.MLP`); K = N actors, N critics, N (N - 1) approximators."""
-    sizes = network_sizes(n_agents, obs_dim, act_dim, config)
     if config.learner == "shared":          # one network each, for any N (formation_np.shared)
-        from formation_np.shared import critic_width
-        O, A, H = int(obs_dim), int(act_dim), tuple(config.hidden)
-        sizes = {"actors": ((O, *H, A), 1), "critics": ((critic_width(O, A, config.env.k_nearest), *H, 1), 1),
-                 "approx": ((O, *H, 2 * A), 1)}
+        from formation_np.shared import network_sizes as shared_sizes
+        sizes = shared_sizes(obs_dim, act_dim, config.env.k_nearest, config)
+    else:
+        sizes = network_sizes(n_agents, obs_dim, act_dim, config)
     out = {}
     for name, (widths, K) in sizes.items():
         P = sum(i * o + o for i, o in zip(widths[:-1], widths[1:]))

@@ -69,6 +69,15 @@ def critic_width(obs_dim: int, act_dim: int, k: int) -> int:
     return (k + 1) * (obs_dim + act_dim) + k
 
 
+def network_sizes(obs_dim: int, act_dim: int, k: int, config: TrainConfig) -> dict:
+    """The shared learner's three networks, one of each for any N, as
+    :func:`formation_np.maddpg.network_sizes` gives the per-agent one's: name -> (widths, K = 1).
+    Actor (O, *H, A), critic (D, *H, 1) with D = :func:`critic_width`, approximator (O, *H, 2 A)."""
+    O, A, H = int(obs_dim), int(act_dim), tuple(config.hidden)
+    return {"actors": ((O, *H, A), 1), "critics": ((critic_width(O, A, k), *H, 1), 1),
+            "approx": ((O, *H, 2 * A), 1)}
+
+
 class SharedMADDPG:
     """The shared learner (module docstring): one actor, one critic, one approximator.
 
@@ -90,10 +99,8 @@ class SharedMADDPG:
             raise ValueError(f"need obs_dim, act_dim, k >= 1, got {obs_dim}, {act_dim}, {k}")
         self.config = cfg = config
         dt = np.dtype(cfg.dtype)
-        H = tuple(cfg.hidden)
-        self.actors = MLP((O, *H, A), 1, rng=rng, dtype=dt)
-        self.critics = MLP((critic_width(O, A, k), *H, 1), 1, rng=rng, dtype=dt)
-        self.approx = MLP((O, *H, 2 * A), 1, rng=rng, dtype=dt)
+        for name, (widths, K) in network_sizes(O, A, k, cfg).items():   # actors, critics, approx
+            setattr(self, name, MLP(widths, K, rng=rng, dtype=dt))
         self.targets = {name: getattr(self, name).copy() for name in NETWORKS}
         self.opts = {"actors": Adam(self.actors.params, cfg.actor_lr),
                      "critics": Adam(self.critics.params, cfg.critic_lr),
