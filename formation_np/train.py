@@ -1,7 +1,7 @@
 """A training run around Algorithm 1 (:mod:`formation_np.loop`), for every learner, and its CLI.
 
 ``python -m formation_np.train [--preset NAME] [--seed S] [--out DIR] [--scenario paper|random|FILE]
-[--resume] [--transitions T] [--set FIELD=VALUE] [--save-replay auto|always|never]``
+[--resume | --init CKPT] [--transitions T] [--set FIELD=VALUE] [--save-replay auto|always|never]``
 
 Each vector step (:func:`formation_np.loop.vector_step`): every one of ``n_envs`` environments
 acts (random actions during the warm-up, then the actors plus Gaussian noise), the transitions
@@ -30,6 +30,13 @@ checkpoint, so no episode appears twice. The resume is exact (bit-identical weig
 that was never stopped) when the checkpoint holds the replay buffer: ``--save-replay auto``
 (the default) keeps it when the buffer fits 256 MiB, ``always`` anyway, ``never`` not; what the
 checkpoint holds and what an inexact resume does are in :mod:`formation_np.resume`.
+
+``--init CKPT`` starts a new run from the networks of another run's ``best.npz`` or
+``final.npz`` (weights, target networks and Adam's state): the second stage of a curriculum,
+as Long et al. (2018) train 58 robots from the policy trained on 20. The replay buffer, the
+schedules (exploration noise, learning rates) and the counters start anew; the configuration
+may differ in anything but the networks' shapes (say, larger teams in ``tasks.large_sizes``),
+and the learner must be the same.
 
 The logs are :mod:`formation_np.logs`; ``--set`` is parsed by :mod:`formation_np.overrides`.
 
@@ -111,14 +118,15 @@ def _progress_line(cfg, spec, loop: LoopState, rate: float) -> str:
 
 def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out_dir=None,
           resume: bool = False, progress=print, progress_every: float = 5.0,
-          save_replay="auto") -> TrainResult:
+          save_replay="auto", init=None) -> TrainResult:
     """Train the learner ``cfg.learner``; see the module docstring. Returns a TrainResult.
 
     ``scenario`` is the task of a learner that takes one (default the paper's; the shared
     learner draws its own). ``save_replay``: "auto" | "always" | "never" (or True / False):
     whether ``resume.npz`` holds the replay buffer (needed for an exact resume; see the module
-    docstring). Raises :class:`TrainingStopped` after SIGTERM or Ctrl-C (having saved
-    ``resume.npz`` if it could)."""
+    docstring). ``init``: a training checkpoint (another run's ``best.npz`` or ``final.npz``)
+    whose networks the run starts from (see the module docstring). Raises
+    :class:`TrainingStopped` after SIGTERM or Ctrl-C (having saved ``resume.npz`` if it could)."""
     spec = learners.get(cfg.learner)
     scenario = paper_scenario() if scenario is None else scenario
     out = Path(out_dir) if out_dir is not None else None
@@ -126,6 +134,9 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
         raise ValueError("resume needs an output folder (out_dir) holding resume.npz")
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if resume and init is not None:
+        raise ValueError("init starts a new run and resume continues one: give one of them")
+    init_arrays = None if init is None else _init_arrays(init, cfg)
     rng = np.random.default_rng(seed)
     spec.check_bounds(cfg, scenario)
     env = spec.world(cfg, scenario, seed)
@@ -136,13 +147,25 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
             lock = cli.FolderLock(out).acquire()
         try:
             return _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_every,
-                                 save_replay, rng, env)
+                                 save_replay, rng, env, init_arrays)
         finally:
             if lock is not None:
                 lock.release()
 
 
-def _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_every, save_replay, rng, env):
+def _init_arrays(path, cfg: TrainConfig) -> dict:
+    """The learner's arrays in the training checkpoint ``path``, checked against ``cfg``."""
+    arrays, icfg, _ = checkpoint.load(path)
+    if icfg.learner != cfg.learner:
+        raise ValueError(f"init: {path} holds a {icfg.learner!r} learner, this run trains {cfg.learner!r}")
+    if not any(k.startswith("critics.") for k in arrays):
+        raise ValueError(f"init: {path} holds only a policy (a shipped or exported file); give a "
+                         "training checkpoint (a run's best.npz or final.npz)")
+    return arrays
+
+
+def _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_every, save_replay, rng, env,
+                  init_arrays=None):
     if out is not None:
         for tmp in [*out.glob(".*.tmp.npz"), *out.glob(".*.tmp.csv")]:   # left by a killed writer
             tmp.unlink()
@@ -153,6 +176,12 @@ def _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_eve
         for name in RUN_FILES:
             cli.check_writable_target(out / name)    # a folder or link there: refused before the work
     agent = spec.learner(env, cfg, rng)
+    if init_arrays is not None:
+        try:
+            agent.load_arrays(init_arrays)      # shapes checked against this configuration
+        except ValueError as e:
+            raise ValueError(f"init: {e}") from None
+        agent.updates = 0                       # a new run: its counters start anew
     try:
         return _train_agent(spec, agent, cfg, scenario, seed, out, resume, progress,
                             progress_every, save_replay, rng, env)
@@ -309,6 +338,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/latest", help="output folder (default runs/latest)")
     ap.add_argument("--scenario", type=cli.nonempty, default="paper", help="paper | random | path to a scenario JSON")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/resume.npz")
+    ap.add_argument("--init", type=cli.nonempty, default=None, metavar="CKPT",
+                    help="start a new run from the networks of a training checkpoint (a run's "
+                         "best.npz or final.npz): a curriculum's next stage")
     ap.add_argument("--transitions", type=cli.int_in(*TRAIN_RANGES["total_transitions"]), default=None,
                     help="override the training budget (an integer in [1, 2**40])")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -359,7 +391,7 @@ def _run(args) -> int:
           f"{cfg.total_transitions} {spec.unit}, robot {cfg.env.robot}, learner {cfg.learner}", flush=True)
     res, code = train_for_cli(f"resume with --resume --out {out}", out, cfg, scenario, args.seed,
                               out, args.resume, progress=lambda s: print(s, flush=True),
-                              save_replay=args.save_replay)
+                              save_replay=args.save_replay, init=args.init)
     if res is None:
         return code
     fs = res.first_success
