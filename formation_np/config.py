@@ -367,6 +367,8 @@ def field_docs(cls) -> dict:
 
 
 SHAPES = ("random", "polygon", "line", "grid", "wedge")
+#: the fixed formations of TaskConfig.formation ("" draws one of SHAPES every episode)
+TASK_FORMATIONS = ("", "paper")
 
 
 @dataclass(frozen=True)
@@ -424,9 +426,22 @@ class TaskConfig:
     """Largest std of the Gaussian noise on every observed position, m."""
     act_noise_max: float = 0.1
     """Largest std of the Gaussian noise on the action, in units of its full scale."""
+    formation: str = ""
+    """"" : every episode draws its formation as above (the distribution). "paper": every
+    episode's formation is the paper's square (Table II offsets, 4 robots) as given, not scaled
+    or turned (``shapes`` and ``spacing`` unused; the reference still draws its centre, angle
+    and motion, and the starts and noise are drawn as above); needs n_min = n_max = 4 and no
+    ``large_sizes``. The square-alone arm of the ablation "Observation or distribution?" in
+    ``figures/general.md``."""
 
     def __post_init__(self):
         _check_types(self)
+        if self.formation not in TASK_FORMATIONS:
+            raise ValueError(f"formation must be one of {TASK_FORMATIONS}, got {self.formation!r}")
+        if self.formation == "paper" and (self.n_min, self.n_max, tuple(self.large_sizes)) != (4, 4, ()):
+            raise ValueError(f'formation="paper" (the square of 4 robots) needs n_min = n_max = 4 and no '
+                             f"large_sizes, got n_min={self.n_min}, n_max={self.n_max}, "
+                             f"large_sizes={self.large_sizes!r}")
         if not 2 <= self.n_min <= self.n_max <= 64:
             raise ValueError(f"need 2 <= n_min <= n_max <= 64, got n_min={self.n_min}, n_max={self.n_max}")
         for name in ("shapes", "large_shapes"):

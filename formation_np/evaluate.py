@@ -27,7 +27,8 @@ from formation_np.config import ENV_RANGES, EnvConfig
 from formation_np.consensus import Consensus
 from formation_np.env import FormationEnv, nearest_distances, observation_slices, observation_width
 from formation_np.robots import ROBOTS
-from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions, start_box
+from formation_np.scenario import (PAPER_OFFSETS, Scenario, load_scenario, paper_scenario, random_positions,
+                                   start_box)
 
 SUCCESS_TOL = 0.1
 MIN_PAIR = 0.4
@@ -465,7 +466,8 @@ def outside_training(tasks, scenario: Scenario) -> str | None:
     """Why ``scenario``'s formation lies outside the task distribution ``tasks``
     (:class:`formation_np.config.TaskConfig`, saved in a shared policy's checkpoint): its N
     outside [n_min, n_max], or the smallest distance between two targets outside the trained
-    spacing; None if it lies inside."""
+    spacing (or, trained on the paper's square alone, ``tasks.formation="paper"``, any other
+    formation: the same four offsets in any order, within 1 mm); None if it lies inside."""
     n = scenario.n_agents
     f = scenario.offsets
     gap = float(min(np.linalg.norm(f[i] - f[j]) for i in range(n) for j in range(i + 1, n)))
@@ -473,7 +475,12 @@ def outside_training(tasks, scenario: Scenario) -> str | None:
     why = []
     if not tasks.n_min <= n <= tasks.n_max:
         why.append(f"{n} robots (trained on {tasks.n_min}-{tasks.n_max})")
-    if not lo - 1e-9 <= gap <= hi + 1e-9:
+    if tasks.formation == "paper":
+        paper = np.array(PAPER_OFFSETS, float)
+        d = np.linalg.norm(np.asarray(f, float)[:, None] - paper[None], axis=-1) if n == len(paper) else None
+        if d is not None and not (d.min(0).max() < 1e-3 and d.min(1).max() < 1e-3):
+            why.append("a formation other than the paper's square (trained on it alone)")
+    elif not lo - 1e-9 <= gap <= hi + 1e-9:
         why.append(f"closest targets {gap:.2f} m apart (trained on {lo:g}-{hi:g} m)")
     return "; ".join(why) or None
 

@@ -14,7 +14,8 @@ observation has the same width O for every N), actions ``(R, A)``.
 
 Why each randomisation (measured A/Bs in ``figures/general.md``):
 * formations of every kind and N: a policy trained on one square learns where the others stand
-  *in that square*; the local observation can only generalise if the data does;
+  *in that square*; the local observation can only generalise if the data does
+  (``TaskConfig.formation="paper"`` trains on the paper's square alone, to measure that);
 * hard starts (antipodal, abreast, cluster, permuted targets): uniform starts rarely put robots
   in each other's way;
 * moving references: the desired point's velocity in the observation is useless unless it varies;
@@ -30,7 +31,7 @@ import numpy as np
 from formation_np.config import EnvConfig, TaskConfig
 from formation_np.env import FormationEnv, close_pair, nearest_distances
 from formation_np.hard_starts import family
-from formation_np.scenario import Scenario, random_positions, start_box as box_for_targets
+from formation_np.scenario import PAPER_OFFSETS, Scenario, random_positions, start_box as box_for_targets
 
 #: the hard families drawn in training (those that do not presuppose the paper's square)
 HARD_FAMILIES = ("antipodal", "abreast", "cluster", "permuted_targets")
@@ -69,7 +70,12 @@ def shape_points(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
 def random_offsets(rng: np.random.Generator, n: int, tasks: TaskConfig, safe_distance: float = 0.6):
     """A random formation of n robots: offsets (n, 2) m, centred, closest pair ``spacing`` apart
     (uniform in ``tasks.spacing`` cm, at least 1.5 safe distances), turned by a random angle.
-    Returns (offsets, kind)."""
+    Returns (offsets, kind). With ``tasks.formation="paper"`` it is the paper's square as given
+    (Table II, neither scaled nor turned, no draw), kind "paper"."""
+    if tasks.formation == "paper":
+        if n != len(PAPER_OFFSETS):
+            raise ValueError(f'tasks.formation="paper" is a formation of {len(PAPER_OFFSETS)} robots, asked for {n}')
+        return np.array(PAPER_OFFSETS, float), "paper"
     kinds, spacing_cm = tasks.formation_kinds(n)
     kind = kinds[int(rng.integers(len(kinds)))]
     p = shape_points(kind, n, rng)
