@@ -244,6 +244,23 @@ GENERAL_TARGETS = [
     (["--checkpoint", ""], 2, "--checkpoint"),
     (["--bogus"], 2, "--bogus"),
 ]
+#: benchmarks/generalisation_ablation.py: the square-alone arm against the distribution's
+_GA = ["--distribution", "formation_np/weights/general.npz"]
+GENERALISATION_ABLATION = [
+    (["--square", "{tmp}/missing.npz", *_GA], 2, "missing.npz is neither a checkpoint"),
+    (["--square", "{tmp}/d", *_GA], 2, "d holds no best.npz", "dir:d"),
+    (["--square", "formation_np/weights/horizon.npz", *_GA], 2, "--square: formation_np/weights/horizon.npz is a 'maddpg'-learner"),
+    (["--square", "{tmp}/nan.npz", *_GA], 2, "--square: ", "nan:nan.npz"),
+    (["--square", "{tmp}/c.fifo", *_GA], 2, "is neither a checkpoint", "fifo:c.fifo"),
+    (["--square", "formation_np/weights/general.npz", "--distribution", "{tmp}/x.npz"], 2, "--distribution: "),
+    (["--square", "formation_np/weights/general.npz"], 2, "--distribution"),
+    (["--square", "", *_GA], 2, "--square"),
+    (["--square", "formation_np/weights/general.npz", *_GA, "--episodes", "0"], 2, "--episodes"),
+    (["--square", "formation_np/weights/general.npz", *_GA, "--episodes", "1000000000"], 2, "--episodes: 1000000000 rollouts"),
+    (["--square", "formation_np/weights/general.npz", *_GA, "--formations", "square,star"], 2, "--formations"),
+    (["--square", "formation_np/weights/general.npz", *_GA, "--reference", "general"], 2, "--reference: 'general' is a shared"),
+    (["--help"], 0, "Observation or distribution?"),
+]
 PACKAGE = [
     ([], 0, "python -m formation_np.reproduce"),
     (["--help"], 0, "python -m formation_np.train"),
@@ -264,7 +281,8 @@ PARALLEL = [
 
 PLAN = {"train": TRAIN, "evaluate": EVALUATE, "reproduce": REPRODUCE, "ablation": ABLATION,
         "study": STUDY, "bench": BENCH, "__main__": PACKAGE, "parallel": PARALLEL,
-        "benchmarks/general_targets.py": GENERAL_TARGETS}
+        "benchmarks/general_targets.py": GENERAL_TARGETS,
+        "benchmarks/generalisation_ablation.py": GENERALISATION_ABLATION}
 
 
 def _rows():

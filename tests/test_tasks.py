@@ -389,3 +389,34 @@ def test_the_logged_episode_return_is_the_robots_mean(monkeypatch):
     got = [e["reward"] for e in res.episodes]
     assert len(got) == len(want) >= 4
     np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_the_paper_formation_trains_on_the_square_alone():
+    """TaskConfig.formation="paper": every episode, validation task and world group holds the
+    paper's square as given (Table II, not scaled or turned), while the reference still draws
+    its centre, angle and motion; and evaluate names any other formation as outside it."""
+    from formation_np.evaluate import outside_training
+    from formation_np.scenario import PAPER_OFFSETS, Scenario, paper_scenario
+    cfg = preset("general")
+    tasks = cfg.tasks.replace(formation="paper", n_min=4, n_max=4)
+    world = TaskWorld(cfg.env, tasks, 8)
+    rng = np.random.default_rng(0)
+    refs = []
+    for _ in range(3):
+        world.reset(rng)
+        env = world.groups[0].env
+        np.testing.assert_array_equal(env.offsets, np.broadcast_to(PAPER_OFFSETS, env.offsets.shape))
+        refs.append(env.reference0.copy())
+    assert len(world.groups) == 1 and world.R == 32
+    assert np.ptp(np.concatenate(refs)[..., 2]) > 1.0              # the reference angle still drawn
+    for sc, _, _, _ in validation_tasks(tasks, cfg.env):
+        np.testing.assert_array_equal(sc.offsets, PAPER_OFFSETS)
+    diamond = Scenario(offsets=[[0.0, 2.0], [2.0, 0.0], [0.0, -2.0], [-2.0, 0.0]])
+    assert "other than the paper's square" in outside_training(tasks, diamond)
+    assert outside_training(tasks, Scenario(offsets=np.array(PAPER_OFFSETS)[::-1])) is None
+    assert outside_training(tasks, paper_scenario()) is None
+    assert outside_training(cfg.tasks, diamond) is None             # the distribution holds it
+    for bad in ({"formation": "paper"}, {"formation": "paper", "n_min": 4, "n_max": 4, "large_sizes": (9,)},
+                {"formation": "square", "n_min": 4, "n_max": 4}):
+        with pytest.raises(ValueError, match="formation"):
+            cfg.tasks.replace(**bad)
