@@ -115,9 +115,12 @@ def table(rows: list, arms: list) -> str:
 
 
 def selected_at(meta: dict) -> str:
-    ev = meta.get("eval") or {}
-    t = ev.get("transitions")
-    return f"selected at {t:,} robot-transitions" if isinstance(t, int) else "selection point not recorded"
+    """Where in its run a checkpoint stands: a best.npz's evaluation, a final.npz's end."""
+    t = (meta.get("eval") or {}).get("transitions")
+    if isinstance(t, int):
+        return f"selected at {t:,} robot-transitions"
+    t = meta.get("transitions")
+    return f"the run's end, {t:,} robot-transitions" if isinstance(t, int) else "its point in the run not recorded"
 
 
 @cli.one_line_errors(PROG)
