@@ -1,7 +1,7 @@
 """benchmarks/generalisation_ablation.py (figures/general.md, "Observation or distribution?"):
 its table on two tiny untrained shared checkpoints. Its refusals of bad input are rows of
 tests/test_cli_inputs.py; the measured table is a documented command (a minute)."""
-import importlib.util
+import runpy
 from pathlib import Path
 
 import numpy as np
@@ -14,10 +14,8 @@ SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "generalisation_ab
 
 
 def load():
-    spec = importlib.util.spec_from_file_location("generalisation_ablation", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """The script's functions and constants, by name (it is not a module of the package)."""
+    return runpy.run_path(str(SCRIPT))
 
 
 def tiny(path, tasks, seed):
@@ -34,7 +32,7 @@ def test_the_table_has_a_row_per_formation_and_the_arms_metrics(tmp_path, capsys
     dist = tiny(tmp_path / "dist.npz", {}, 1)
     names = ("square", "diamond", "plus5")
     # a run folder stands for its best.npz
-    assert ga.main(["--square", str(sq.parent), "--distribution", str(dist), "--episodes", "2",
+    assert ga["main"](["--square", str(sq.parent), "--distribution", str(dist), "--episodes", "2",
                     "--formations", ",".join(names)]) == 0
     out = capsys.readouterr().out
     assert "selected at 1,234 robot-transitions; tasks.formation=paper, N 4-4" in out
@@ -44,7 +42,7 @@ def test_the_table_has_a_row_per_formation_and_the_arms_metrics(tmp_path, capsys
     for arm, path in enumerate((sq, dist)):
         from formation_np.evaluate import evaluate_policy, load_policy
         pol, cfg, _ = load_policy(path)
-        res = evaluate_policy(pol, "random", formation=ga.formation("plus5"), env=cfg.env, episodes=2, seed=0)
+        res = evaluate_policy(pol, "random", formation=ga["formation"]("plus5"), env=cfg.env, episodes=2, seed=0)
         cells = rows[2].strip("| ").split(" | ")[2 + 3 * arm: 5 + 3 * arm]
         assert cells == [f"{res['success_rate']:.0%}", f"{res['collision_rate']:.0%}",
                          f"{res['final_error_mean']:.3f}"]
@@ -53,6 +51,6 @@ def test_the_table_has_a_row_per_formation_and_the_arms_metrics(tmp_path, capsys
 
 def test_the_formations_are_the_chapters_diamond_and_the_shipped_files():
     ga = load()
-    assert ga.FORMATIONS[:2] == ("square", "diamond")
-    np.testing.assert_allclose(ga.formation("diamond").offsets, [[0, 2], [2, 0], [0, -2], [-2, 0]])
-    assert {ga.formation(n).n_agents for n in ga.FILES} == {3, 5, 6, 8}
+    assert ga["FORMATIONS"][:2] == ("square", "diamond")
+    np.testing.assert_allclose(ga["formation"]("diamond").offsets, [[0, 2], [2, 0], [0, -2], [-2, 0]])
+    assert {ga["formation"](n).n_agents for n in ga["FILES"]} == {3, 5, 6, 8}
