@@ -380,10 +380,12 @@ print(f"the same from the shell: python -m formation_np.evaluate --policy genera
 # > it, and the critic, nearest first rather than by number. Which neighbours a critic must see
 # > (here the k = 3 nearest), and what to randomise in training, are design decisions with
 # > measured consequences; `figures/general.md` gives the A/Bs, and where the general policy
-# > still falls short of ORCA. What this chapter does not separate is how much of the diamond's
-# > fix is the local observation and how much the task distribution: that needs the local
-# > observation trained on the square alone, at the same budget (two 25-minute trainings, not
-# > yet run).
+# > still falls short of ORCA. How much of the diamond's fix is the local observation and how
+# > much the task distribution was measured there ("Observation or distribution?"): the same
+# > learner trained on the square alone, at the same budget, reaches the square 99 % of the time
+# > and the diamond and every other held-back formation 0 % (the checkpoint its training
+# > selected); trained on the distribution, 98-100 % on all of them. The observation makes one
+# > policy *possible*; the distribution is what teaches it.
 #
 # ## Exercises
 # Solutions in `chapters/solutions/12_one_controller.py`; check an answer with
