@@ -19,7 +19,7 @@ import numpy as np
 
 from formation_np import cli
 from formation_np.baselines import CONTROLLERS, ReferenceFeedForward
-from formation_np.env import observation_width
+from formation_np.observation import observation_width
 from formation_np.evaluate import (EVAL_SECONDS, POLICY_WORK, evaluate_hard, load_policy, metrics,
                                    random_starts, rollout, shipped_checkpoint, with_noise)
 from formation_np.hard_starts import FAMILIES

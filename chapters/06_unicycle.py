@@ -119,7 +119,7 @@ assert np.allclose(p_free[:, 0], 0.15, atol=0.05) and p_lim[-1, 1] < p_free[-1, 
 
 # %%
 from formation_np.evaluate import EVAL_SECONDS, load_policy, metrics, random_starts, rollout, shipped_checkpoint
-from formation_np.env import observation_slices
+from formation_np.observation import observation_slices
 from formation_np.scenario import paper_scenario
 
 uni_policy, uni_cfg, _ = load_policy(shipped_checkpoint("unicycle"))

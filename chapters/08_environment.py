@@ -93,11 +93,12 @@ for k in range(20):
 # ## What a robot observes
 # Every vector is expressed in the frame of the robot's reference estimate, so a policy works
 # for a shifted or rotated formation (the test suite checks the observations are identical
-# under a rigid motion of the whole task). The table is in the module docstring:
+# under a rigid motion of the whole task). The tables are the docstring of `formation_np.observation`,
+# the module that computes them; a robot model adds its own entries (`formation_np.robots.Entry`):
 
 # %%
-import formation_np.env as env_module
-print(env_module.__doc__[env_module.__doc__.index("Observation of robot i"):])
+import formation_np.observation as observation_module
+print(observation_module.__doc__[observation_module.__doc__.index("Observation of robot i"):])
 
 # %% [markdown]
 # Every planar entry of the table is a fixed combination of the robots' planar states
@@ -108,8 +109,8 @@ print(env_module.__doc__[env_module.__doc__.index("Observation of robot i"):])
 # until 256-robot worlds needed gigabytes for it). Robot 0's rows for the paper's four robots:
 
 # %%
-from formation_np.env import observation_map
-obs_map = observation_map(4, "neighbours", "unicycle")
+from formation_np.observation import observation_map
+obs_map = observation_map(4, "neighbours")
 names = [f"{f}{j}" for f in ("p", "v", "q", "pd", "c") for j in range(4)]
 print("      " + " ".join(f"{n:>3s}" for n in names))
 for k, row in enumerate(obs_map[:9]):

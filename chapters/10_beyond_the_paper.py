@@ -45,7 +45,7 @@ from formation_np.study import with_noise
 
 book.show(orca)
 from formation_np.config import EnvConfig
-from formation_np.env import observation_slices
+from formation_np.observation import observation_slices
 point_cfg = EnvConfig(robot="point", random_headings=False)
 sl = observation_slices(4, "neighbours", "point")
 for gap in (0.5, 1.2):

@@ -75,7 +75,8 @@ for name, sc in (("square", square), ("diamond", diamond)):
 
 # %%
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv, observation_slices
+from formation_np.env import FormationEnv
+from formation_np.observation import observation_slices
 
 three = Scenario(initial_positions=[[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]],
                  offsets=[[0.0, 1.0], [1.5, 1.0], [-1.5, 1.0]], reference_velocity=[0.1, 0.0, 0.0])

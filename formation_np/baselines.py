@@ -32,7 +32,7 @@ import numpy as np
 
 from formation_np.config import EnvConfig
 from formation_np.consensus import rotate
-from formation_np.env import observation_slices
+from formation_np.observation import observation_slices
 from formation_np.scenario import Scenario
 
 

@@ -127,7 +127,7 @@ class EnvConfig:
     """What robot i observes (open decision 5), always in the frame of its reference estimate, so a policy
     works for a shifted or rotated formation. "paper": own state and the error to the own desired
     position; "neighbours": plus relative positions and velocities of the other robots (see the
-    table in ``formation_np.env``); "local": the same for any number of robots and any numbering
+    table in ``formation_np.observation``); "local": the same for any number of robots and any numbering
     (issue: one controller for any formation): own state, own error, the desired point's velocity
     and the ``k_nearest`` other robots in order of distance, padded and masked (the second table
     in ``formation_np.env``)."""

@@ -19,61 +19,8 @@ An environment's episode ends when a robot collides or after ``episode_steps`` s
 returns the observations *before* any reset, and :meth:`FormationEnv.reset` with a mask starts
 the ended environments anew, so a training loop can store (s, a, r, s') first.
 
-Observation of robot i (``observation="neighbours"``), every vector rotated into the frame of
-robot i's reference estimate (angle theta_ci), so the policy is blind to where the formation
-stands and how it is turned. Others j are taken in index order, j != i:
-
-=========================  =========  ======================================================
-slice                      units      meaning
-=========================  =========  ======================================================
-0:2                        m/s        q_i, own velocity state (the commanded planar velocity)
-2:4                        m          p^d_i - p_i, error to the own desired position
-4 : 4+2(N-1)               m          p_j - p_i, relative positions of the others
-4+2(N-1) : 4+4(N-1)        m/s        v_j - v_i, relative actual velocities of the others
-(unicycle only) next 2     m/s        v_i, own actual off-axle velocity over the last step
-(unicycle only) last 2     1          cos, sin of theta_i - theta_ci, own heading
-=========================  =========  ======================================================
-
-``observation="paper"`` (o_i = s_i; ``chapters/paper.md``, open decision 5): p_i - c_i (m),
-q_i (m/s), p^d_i - p_i (m), plus the two unicycle entries; robot i sees no other robot.
-
-``observation="local"``: the same width for any N and blind to the robots' numbering (one
-policy for every formation, :mod:`formation_np.shared`). The others are the k = ``k_nearest``
-nearest robots, sorted by distance (nearest first; equal distances in index order); with fewer
-than k others the empty slots are zeros with mask 0 (and ``neighbours`` points them at robot 0,
-which the mask then hides from the critic). In the frame of robot i's reference estimate:
-
-=========================  =========  ======================================================
-slice                      units      meaning (and why it is there)
-=========================  =========  ======================================================
-0:2                        m/s        q_i: the own velocity state (the set-point it moves at)
-2:4                        m          p^d_i - p_i: where to go
-4:6                        m/s        v^d_i: the desired point's velocity, from the task's
-                                      reference velocity (vx, vy, omega) and f_i, turned
-                                      into the frame of the robot's estimate: the
-                                      feed-forward a moving reference needs, since a law
-                                      that sees only the error must lag to move at all
-6 : 6+2k                   m          p_j - p_i of the k nearest, nearest first: whom to avoid
-6+2k : 6+4k                m/s        v_j - v_i of the same robots (actual velocities v, not
-                                      the set-points q): who is closing in
-6+4k : 6+5k                1          b_l = 1 if slot l holds a robot, 0 if padded (N - 1 < k): a
-                                      zero relative position must not read as "on top of me"
-(unicycle only) next 2     m/s        v_i, own actual off-axle velocity over the last step
-(unicycle only) last 2     1          cos, sin of theta_i - theta_ci, own heading
-=========================  =========  ======================================================
-
-Nothing in it names a robot or counts them: renumbering the robots permutes the rows of the
-observation and nothing else, and a policy of it drives 3 or 8 robots alike.
-With ``EnvConfig.own_state = False`` the robot's own motion is left out (q_i and the last four
-entries): the same order without those rows (a velocity set-point policy needs no own motion
-to steer, and fed back it kept a trained policy from coming to rest; see ``EnvConfig.own_state``).
-
-The desired point's velocity is computed from the task's reference velocity, which every robot
-is given with its offset f_i (a reference that moves at a known, constant rate is part of the
-task, like the formation), and not from differencing the robot's consensus estimate: the
-estimate's rate is the reference's once consensus has converged, and before that it carries the
-consensus transient, which is an error the robot already sees in p^d_i - p_i. Only the rotation
-into the robot's own frame uses its estimate theta_ci.
+What robot i observes, every vector in the frame of its reference estimate (angle theta_ci):
+the tables of :mod:`formation_np.observation`, which computes it (:meth:`FormationEnv.observe`).
 Shapes: B environments, N robots; positions (B, N, 2) m, headings (B, N) rad.
 """
 from __future__ import annotations
@@ -83,54 +30,12 @@ import numpy as np
 from formation_np.config import EnvConfig
 from formation_np.consensus import Consensus, adjacency, desired_positions, graph_edges, rotate
 from formation_np.kinematics import clip_speed, heading_vector, wrap_angle
+# the observation's layout and its maps, importable from here as before they had their module
+from formation_np.observation import (Observation, observation_map, observation_slices,  # noqa: F401
+                                      observation_terms, observation_width, pair_distances)
 from formation_np.rewards import REWARDS
-from formation_np.robots import ROBOTS, observes
+from formation_np.robots import ROBOTS
 from formation_np.scenario import Scenario, paper_scenario, random_positions, start_box
-
-
-def observation_slices(n_agents: int, observation: str = "neighbours", robot: str = "unicycle",
-                       k_nearest: int = 3, own_state: bool = True) -> dict:
-    """Name -> slice of one robot's observation (the tables in the module docstring).
-
-    Names: "q", "error", and for "neighbours" "rel_pos", "rel_vel"; for "paper" "pos";
-    for "local" "ref_vel", "rel_pos", "rel_vel" (of the ``k_nearest`` nearest) and "mask";
-    for the unicycle also "vel" (own actual velocity) and "heading" (cos, sin).
-    ``own_state=False`` ("local" only, ``EnvConfig.own_state``) leaves out the robot's own
-    motion: "q" and the robot model's entries ("vel", "heading")."""
-    k = 2 * (n_agents - 1)
-    if observation == "neighbours":
-        names = [("q", 2), ("error", 2), ("rel_pos", k), ("rel_vel", k)]
-    elif observation == "local":
-        names = [("q", 2), ("error", 2), ("ref_vel", 2), ("rel_pos", 2 * k_nearest),
-                 ("rel_vel", 2 * k_nearest), ("mask", k_nearest)]
-    else:
-        names = [("pos", 2), ("q", 2), ("error", 2)]
-    names += list(ROBOTS[robot].observation)                       # formation_np.robots
-    if not own_state:
-        if observation != "local":
-            raise ValueError(f"own_state=False is an option of the 'local' observation, got {observation!r}")
-        names = [(n, w) for n, w in names if n not in ("q", *dict(ROBOTS[robot].observation))]
-    out, off = {}, 0
-    for name, width in names:
-        out[name] = slice(off, off + width)
-        off += width
-    return out
-
-
-def observation_width(n_agents: int, observation: str = "neighbours", robot: str = "unicycle",
-                      k_nearest: int = 3) -> int:
-    """O, the length of one robot's observation (:func:`observation_slices`), without building
-    a world (whose "neighbours" observation map alone is O(N^2) numbers)."""
-    return max(s.stop for s in observation_slices(n_agents, observation, robot, k_nearest).values())
-
-
-def pair_distances(p: np.ndarray) -> np.ndarray:
-    """Distances between every two robots, (B, N, N), m; +inf on the diagonal."""
-    n = p.shape[-2]
-    # written out as dx^2 + dy^2: a NumPy sum over an axis of length 2 is slow
-    dx = p[..., :, None, 0] - p[..., None, :, 0]
-    dy = p[..., :, None, 1] - p[..., None, :, 1]
-    return np.sqrt(dx * dx + dy * dy) + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
 
 
 def nearest_distances(p: np.ndarray) -> np.ndarray:
@@ -164,46 +69,6 @@ def close_pair(rng: np.random.Generator, p: np.ndarray, half_width: float, max_t
         if np.all(np.abs(q[j]) <= half_width) and nearest_distances(q[None]).min() >= CLOSE_PAIR[0]:
             return q
     return p
-
-
-def observation_terms(n_agents: int, observation: str = "neighbours", robot: str = "unicycle"):
-    """The linear part of the observation (the module docstring's table without the rotation),
-    as the two states each entry subtracts.
-
-    Every planar entry k of robot i's observation is one state minus another, or one state:
-    e_ik = S[plus[i P + k]] - S[minus[i P + k]], with S the robots' planar states stacked as
-    rows f N + j (f = p, vel, q, p^d, c_xy; robot j) and one zero row 5 N appended (the
-    "minus" of an entry that subtracts nothing). Returns (plus, minus), (N P,) int each; P
-    planar entries a robot. O(N^2) numbers, where the dense map (:func:`observation_map`) has
-    O(N^3). The unicycle's heading entries (cos, sin) are not planar and not included.
-    """
-    N = n_agents
-    P_, V, Q, D, C = (f * N for f in range(5))        # the first row of each state in S
-    Z = 5 * N                                          # the zero row
-    i = np.arange(N)[:, None]                          # (N, 1): robot i's rows
-    if observation == "neighbours":
-        k = np.arange(N - 1)[None]
-        others = k + (k >= i)                          # (N, N - 1): the others j != i, in index order
-        terms = [(Q + i, Z), (D + i, P_ + i), (P_ + others, P_ + i), (V + others, V + i)]
-    else:
-        terms = [(P_ + i, C + i), (Q + i, Z), (D + i, P_ + i)]
-    if observes(robot, "vel"):
-        terms.append((V + i, Z))
-    pairs = [np.broadcast_arrays(plus, minus, i)[:2] for plus, minus in terms]   # (N, width) each
-    return tuple(np.concatenate([pm[s] for pm in pairs], axis=1).reshape(-1) for s in (0, 1))
-
-
-def observation_map(n_agents: int, observation: str = "neighbours", robot: str = "unicycle") -> np.ndarray:
-    """:func:`observation_terms` as a dense matrix L, (N P, 5 N): e_ik = sum_{f, j} L[i P + k,
-    f N + j] s_fj, +1 on the state an entry adds and -1 on the one it subtracts. For reading
-    (chapter 08 prints it) and small N only: it holds 10 N^3 numbers (2.7 GB at N = 256);
-    :meth:`FormationEnv.observe` gathers the two states of each entry instead."""
-    plus, minus = observation_terms(n_agents, observation, robot)
-    rows = np.arange(len(plus))
-    L = np.zeros((len(plus), 5 * n_agents + 1))
-    L[rows, plus] = 1.0
-    L[rows, minus] -= 1.0
-    return L[:, :-1].copy()
 
 
 class FormationEnv:
@@ -267,10 +132,9 @@ class FormationEnv:
         self._edge_parity = [adjacency(N, edges[k::2]) for k in (0, 1)]
         self.prev_nearest = np.zeros((B, N))
         self.prev_err = np.zeros((B, N))   # ||p^d_i - p_i|| before the step (progress reward)
-        self._obs_terms = (observation_terms(N, self.config.observation, self.config.robot)
-                           if self.config.observation != "local" else None)
-        self._slices = observation_slices(N, self.config.observation, self.config.robot,
-                                          self.config.k_nearest, self.config.own_state)  # by name
+        # what the robots observe: its layout and its computation (formation_np.observation)
+        self._observation = Observation(N, self.config)
+        self._slices = self._observation.slices                           # name -> slice
         self._obs_dim = self.obs_dim
         self._heading = (np.ones((B, N)), np.zeros((B, N)))                # cos, sin of theta
         self._set_frame()
@@ -527,44 +391,23 @@ class FormationEnv:
         return self.p_des
 
     def observe(self) -> np.ndarray:
-        """Observations (B, N, O) of the current state; see the table in the module docstring.
-
-        The planar entries are differences of the stacked states, picked by
-        :func:`observation_terms` (the product with :func:`observation_map`, without its
-        zeros: the same numbers, in O(N^2) memory), for x and y together, rotated by
-        -theta_ci: (x, y) -> (c x + s y, c y - s x). The work runs on (N, P, B) blocks, whose
-        long last axis suits NumPy."""
+        """Observations (B, N, O) of the current state: the tables of
+        :mod:`formation_np.observation`, which computes them."""
         return self._observe(slice(None))
 
     def _observe(self, idx) -> np.ndarray:
         """observe() for the environments ``idx`` (a slice or an index array) only."""
-        if self.config.observation == "local":
-            return self._observe_local(idx)
-        N = self.N
-        p = self.p[idx]
-        B = len(p)
-        S = np.empty((2, 5 * N + 1, B))                                   # (x | y, f N + j, B)
-        for f, a in enumerate((p, self.vel[idx], self.q[idx], self.p_des[idx], self.est[idx, :, :2])):
-            S[:, f * N:(f + 1) * N] = a.transpose(2, 1, 0)
-        S[:, 5 * N] = 0.0                                                 # observation_terms' zero row
-        X, Y = self._planar(S).reshape(2, N, -1, B)                       # world frame (N, P, B) each
-        cf, sf = self._frame[0][idx], self._frame[1][idx]
-        c, s = (np.ascontiguousarray(a.T)[:, None] for a in (cf, sf))     # (N, 1, B)
-        obs = np.empty((B, N, self._obs_dim))
-        P2 = 2 * X.shape[1]
-        obs[..., 0:P2:2] = (c * X + s * Y).transpose(2, 0, 1)
-        obs[..., 1:P2:2] = (c * Y - s * X).transpose(2, 0, 1)
-        if observes(self.config.robot, "heading"):
-            ch, sh = self._heading[0][idx], self._heading[1][idx]          # cos, sin of theta_i
-            obs[..., P2] = ch * cf + sh * sf                               # cos(theta_i - theta_ci)
-            obs[..., P2 + 1] = sh * cf - ch * sf                           # sin(theta_i - theta_ci)
-        return obs
+        return self._observation(self, idx)
 
-    def _planar(self, S: np.ndarray) -> np.ndarray:
-        """The planar entries (2, N P, B) in the world frame from the stacked states S
-        (2, 5 N + 1, B): one subtraction of two gathered rows per entry."""
-        plus, minus = self._obs_terms
-        return S.take(plus, axis=1) - S.take(minus, axis=1)
+    def frame(self, idx=slice(None)) -> tuple:
+        """(cos theta_ci, sin theta_ci), (B', N) each, of every robot's reference estimate in
+        the environments ``idx``: the frame its observation and action are given in."""
+        return self._frame[0][idx], self._frame[1][idx]
+
+    def heading(self, idx=slice(None)) -> tuple:
+        """(cos theta_i, sin theta_i), (B', N) each, of every robot's heading in the
+        environments ``idx`` (the robot model's; at rest since the start for a model without)."""
+        return self._heading[0][idx], self._heading[1][idx]
 
     # ---- the resumable state --------------------------------------------------------------
     #: every array that changes while the environments run, one row per environment (the
@@ -630,55 +473,3 @@ class FormationEnv:
         self._heading = (new["heading_cos"], new["heading_sin"])
         self._frame = (new["frame_cos"], new["frame_sin"])
         self._last_obs = None if obs is None else np.array(obs, dtype=float)
-
-    def _observe_local(self, idx) -> np.ndarray:
-        """The "local" observation (second table of the module docstring) of environments
-        ``idx``; also sets ``neighbours`` and ``neighbour_mask`` of those rows (the order the
-        shared critic reads, formation_np.shared)."""
-        cfg, N = self.config, self.N
-        k = cfg.k_nearest
-        m = min(k, N - 1)                                                  # slots that hold a robot
-        p, vel = self.p[idx], self.vel[idx]
-        B = len(p)
-        # the m nearest others, nearest first (a stable sort: ties keep index order)
-        nbr = np.argsort(pair_distances(p), axis=-1, kind="stable")[..., :m]   # (B, N, m)
-        rows = np.arange(B)[:, None, None]
-        rel_p = p[rows, nbr] - p[:, :, None]                              # (B, N, m, 2) world frame
-        rel_v = vel[rows, nbr] - vel[:, :, None] if cfg.neighbour_velocity == "relative" else vel[rows, nbr]
-        cs = (self._frame[0][idx], self._frame[1][idx])                   # (B, N) each
-        back = (cs[0][..., None], -cs[1][..., None])                      # rotation by -theta_ci
-        sl = self._slices
-        obs = np.zeros((B, N, self._obs_dim))
-        if "q" in sl:
-            obs[..., sl["q"]] = rotate(self.q[idx], None, (cs[0], -cs[1]))
-        obs[..., sl["error"]] = rotate(self.p_des[idx] - p, None, (cs[0], -cs[1]))
-        obs[..., sl["ref_vel"]] = self._desired_velocity(idx)
-        obs[..., sl["rel_pos"].start:sl["rel_pos"].start + 2 * m] = rotate(rel_p, None, back).reshape(B, N, 2 * m)
-        obs[..., sl["rel_vel"].start:sl["rel_vel"].start + 2 * m] = rotate(rel_v, None, back).reshape(B, N, 2 * m)
-        obs[..., sl["mask"].start:sl["mask"].start + m] = 1.0
-        if "vel" in sl:                                                    # the robot model's own entries
-            obs[..., sl["vel"]] = rotate(vel, None, (cs[0], -cs[1]))
-        if "heading" in sl:
-            ch, sh = self._heading[0][idx], self._heading[1][idx]
-            obs[..., sl["heading"].start] = ch * cs[0] + sh * cs[1]          # cos(theta_i - theta_ci)
-            obs[..., sl["heading"].start + 1] = sh * cs[0] - ch * cs[1]      # sin(theta_i - theta_ci)
-        self.neighbours[idx] = 0
-        self.neighbours[idx, :, :m] = nbr
-        self.neighbour_mask[idx] = obs[..., sl["mask"]]
-        return obs
-
-    def _desired_velocity(self, idx) -> np.ndarray:
-        """v^d_i (B, N, 2) m/s: how robot i's desired point moves over the next step when the
-        reference moves at the task's (vx, vy, omega) (Eq. (15) differenced), in the frame of
-        robot i's estimate theta_ci: v^d = R(-theta_ci) v_xy + (R(omega dt) - I) f_i / dt,
-        exact per step. The rate is the task's, not the estimate's (module docstring)."""
-        v = self.ref_velocity[idx]                                        # (B, 3)
-        c, s = self._frame[0][idx], self._frame[1][idx]                    # (B, N)
-        vx, vy = v[:, None, 0], v[:, None, 1]
-        dt, w = self.config.dt, v[:, None, 2]
-        f = self.offsets[idx]                                             # (B, N, 2)
-        cw, sw = np.cos(w * dt) - 1.0, np.sin(w * dt)
-        out = np.empty(f.shape)
-        out[..., 0] = c * vx + s * vy + (cw * f[..., 0] - sw * f[..., 1]) / dt
-        out[..., 1] = -s * vx + c * vy + (sw * f[..., 0] + cw * f[..., 1]) / dt
-        return out

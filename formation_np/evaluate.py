@@ -25,7 +25,8 @@ import numpy as np
 from formation_np import cli
 from formation_np.config import ENV_RANGES, EnvConfig
 from formation_np.consensus import Consensus
-from formation_np.env import FormationEnv, nearest_distances, observation_slices, observation_width
+from formation_np.env import FormationEnv, nearest_distances
+from formation_np.observation import observation_slices, observation_width
 from formation_np.robots import ROBOTS
 from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions, start_box
 

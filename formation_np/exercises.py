@@ -463,7 +463,8 @@ def local_slot_of_robot_1(positions: np.ndarray) -> tuple:
     """What robot 1 (index 0) holds in its one neighbour slot with ``k_nearest = 1`` in a scene
     of robots at ``positions`` (N, 2) m at rest, the reference not turned: (the index of the
     robot in the slot, its relative position p_j - p_1 (2,) m), read off the package's world."""
-    from formation_np.env import FormationEnv, observation_slices
+    from formation_np.env import FormationEnv
+    from formation_np.observation import observation_slices
     from formation_np.scenario import Scenario
     n = len(positions)
     spread = np.stack([np.arange(n) * 1.0, np.zeros(n)], 1)              # any valid task of N robots

@@ -36,7 +36,7 @@ How the episode ends, exactly as the training loop (``formation_np.train``) trea
 Spaces (gymnasium ``Box``, float32): actions [-1, 1]^2 (the policy output: the acceleration of
 Eq. (1) in units of ``a_max``, or with ``action="velocity"`` a velocity set-point in units of
 v_max; in the frame of the robot's reference estimate; values outside are clipped by the
-world); observations of length O, the table in ``formation_np.env``, unbounded except the own
+world); observations of length O, the table in ``formation_np.observation``, unbounded except the own
 velocity state q (|q_k| <= v_max, m/s, limit (17)) and the unicycle's cos / sin heading entries.
 ``infos[agent]``: "nearest" (m, distance to the nearest other robot), "error" (m, Euclidean
 distance to the desired position of Eq. (15)), "collided" (bool).
@@ -120,7 +120,7 @@ class FormationParallelEnv(ParallelEnv):
         self._rng = None
         self.metadata = {**self.metadata, "render_fps": max(1, round(min(1.0 / config.dt, 1000.0)))}
         # one space object per agent, as PettingZoo's API test asks (seeding a space sticks)
-        low, high = observation_bounds(self.world.obs_slices(), self.scenario.v_max)
+        low, high = observation_bounds(self.world.obs_slices(), self.scenario.v_max, self.config.robot)
         self._obs_spaces = {a: gymnasium.spaces.Box(low, high, dtype=np.float32)
                             for a in self.possible_agents}
         self._act_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
@@ -131,7 +131,7 @@ class FormationParallelEnv(ParallelEnv):
 
     # ---- spaces ---------------------------------------------------------------------------
     def observation_space(self, agent):
-        """The Box of one robot's observation, (O,) float32 (table in ``formation_np.env``)."""
+        """The Box of one robot's observation, (O,) float32 (table in ``formation_np.observation``)."""
         return self._obs_spaces[self._agent(agent)]
 
     def action_space(self, agent):

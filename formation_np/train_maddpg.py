@@ -22,7 +22,8 @@ import numpy as np
 
 from formation_np import checkpoint, cli, resume_checks
 from formation_np.config import TrainConfig, preset
-from formation_np.env import FormationEnv, observation_slices
+from formation_np.env import FormationEnv
+from formation_np.observation import observation_slices
 from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
 from formation_np.learners import Evaluation, LearnerSpec
 from formation_np.maddpg import MADDPG, network_sizes

@@ -30,7 +30,7 @@ import numpy as np
 
 from formation_np import cli
 from formation_np.config import TaskConfig, TrainConfig, preset
-from formation_np.env import observation_slices
+from formation_np.observation import observation_slices
 from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
 from formation_np.learners import Evaluation, LearnerSpec
 from formation_np.parallel import ParallelSharedMADDPG

@@ -81,7 +81,8 @@ import numpy as np
 
 from formation_np.cli import GiB, memory_bound
 from formation_np.config import ENV_RANGES, PRESETS, ROBOTS, EnvConfig
-from formation_np.env import FormationEnv, nearest_distances, observation_width, pair_distances
+from formation_np.env import FormationEnv, nearest_distances
+from formation_np.observation import observation_width, pair_distances
 from formation_np.scenario import (MAX_COORD, MIN_START_SEPARATION, Scenario, load_scenario,
                                    paper_scenario)
 
@@ -240,18 +241,20 @@ def start_state(options: dict, scenario: Scenario, worlds: int | None = None):
     return p, th
 
 
-def observation_bounds(slices: dict, v_max: float):
+def observation_bounds(slices: dict, v_max: float, robot: str):
     """Low and high (O,) float32 of one robot's observation, from ``slices`` (name -> slice, the
     world's own: ``FormationEnv.obs_slices()``, the function that builds the observation, so
     the space has the observation's width whatever ``k_nearest`` or the observation kind):
     -inf..inf except the own velocity state q (each component within +-v_max, since
-    |q| <= v_max, limit (17)) and the unicycle's cos, sin of its heading (within +-1)."""
+    |q| <= v_max, limit (17)) and the entries of robot model ``robot`` that declare a bound
+    (``formation_np.robots.Entry.high``: the unicycle's cos, sin of its heading within +-1)."""
     O = max(s.stop for s in slices.values())
     high = np.full(O, np.inf, np.float32)
     if "q" in slices:                   # (EnvConfig.own_state=False leaves it out)
         high[slices["q"]] = v_max
-    if "heading" in slices:
-        high[slices["heading"]] = 1.0
+    for entry in ROBOTS[robot].observation:        # what the robot model declares (robots.Entry)
+        if entry.name in slices:
+            high[slices[entry.name]] = entry.high
     return -high, high
 
 
@@ -317,7 +320,7 @@ class FormationVectorEnv(VectorEnv):
         self.num_worlds, self.n_agents = W, N
         self.num_envs = W * N
         self.max_steps = self.config.episode_steps
-        low, high = observation_bounds(self.world.obs_slices(), self.scenario.v_max)
+        low, high = observation_bounds(self.world.obs_slices(), self.scenario.v_max, self.config.robot)
         self.single_observation_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
         self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

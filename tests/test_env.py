@@ -510,13 +510,13 @@ def test_observation_gathers_exactly_what_the_dense_observation_map_gives(n):
             for _ in range(3):
                 env.step(rng.uniform(-1, 1, (3, n, 2)))
             gathered = env.observe()
-            L = observation_map(n, observation, robot)
-            env._planar = lambda S: L @ S[:, :-1]          # the dense product, the zero row dropped
+            L = observation_map(n, observation)
+            env._observation.planar = lambda S: L @ S[:, :-1]   # the dense product, the zero row dropped
             dense = env.observe()
             assert np.count_nonzero(dense) > dense.size // 2          # not a world at rest
             np.testing.assert_array_equal(gathered, dense)
             # and the table itself, for any N: with unturned frames (theta_ci = 0) no rotation
-            del env._planar
+            del env._observation.planar
             env.est[..., 2] = 0.0
             env._set_frame()
             obs, sl, p, v = env.observe(), env.obs_slices(), env.p, env.vel

@@ -56,6 +56,41 @@ def test_a_robot_model_added_by_name_drives_the_world(registries):
     np.testing.assert_allclose(slow.q, 0.5 * fast.q, rtol=1e-12)
 
 
+def test_a_robot_model_declares_its_own_observation_entry(registries):
+    """A point robot that also observes its speed |v_i|, declared as one robots.Entry: the
+    layout, the world's observation (neighbours and local) and the vector adapter's space all
+    read it from the declaration, nothing else is edited."""
+    from formation_np.robots import Entry
+
+    class SpeedPoint(PointRobot):
+        observation = (Entry("speed", 1, "m/s", "|v_i|", lambda world, idx, frame:
+                             np.linalg.norm(world.vel[idx], axis=-1, keepdims=True), high=3.0),)
+
+    ROBOTS["speedy"] = SpeedPoint()
+    for kind in ("neighbours", "local"):
+        cfg = EnvConfig(robot="speedy", observation=kind, random_headings=False)
+        env = FormationEnv(config=cfg, n_envs=2)
+        plain = FormationEnv(config=cfg.replace(robot="point"), n_envs=2)
+        sl = env.obs_slices()
+        assert sl["speed"] == slice(plain.obs_dim, plain.obs_dim + 1) == slice(env.obs_dim - 1, env.obs_dim)
+        assert sl == observation_slices(4, kind, "speedy")
+        rng = np.random.default_rng(0)
+        for e in (env, plain):
+            e.reset(np.random.default_rng(1), random_prob=1.0)
+        a = rng.uniform(-1, 1, (2, 4, 2))
+        obs, *_ = env.step(a)
+        obs_plain, *_ = plain.step(a)
+        np.testing.assert_array_equal(obs[..., sl["speed"]][..., 0], np.linalg.norm(env.vel, axis=-1))
+        assert np.all(obs[..., sl["speed"]] > 0)                       # the robots move
+        np.testing.assert_array_equal(obs[..., :plain.obs_dim], obs_plain)   # the rest as before
+    pytest.importorskip("gymnasium")
+    from formation_np.vector import vector_env
+    envs = vector_env(2, preset="horizon", robot="speedy")
+    assert envs.single_observation_space.high[-1] == 3.0
+    obs, _ = envs.reset(seed=0)
+    assert obs.shape == (8, envs.world.obs_dim)
+
+
 def test_a_controller_added_by_name_runs_through_the_evaluation(registries):
     """Chapter 10's controller: the PD law alone (no repulsion), registered, built by name and
     rolled out; it reaches the formation from the paper's start with the point robot."""

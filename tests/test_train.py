@@ -130,7 +130,7 @@ def test_bench_quick_json_reports_every_key():
         assert key in d, key
     assert 0 < d["update_ms_p10"] <= d["update_ms_median"] <= d["update_ms_p90"]
     # the shipped (unicycle) setting: O = q 2 + error 2 + relative positions and velocities of the
-    # N - 1 others 2 (N - 1) each + own velocity 2 + heading 2 (the table in formation_np.env)
+    # N - 1 others 2 (N - 1) each + own velocity 2 + heading 2 (the table in formation_np.observation)
     shipped = preset("unicycle")
     n = paper_scenario().n_agents
     assert d["obs_dim"] == 2 + 2 + 4 * (n - 1) + 2 + 2 == FormationEnv(config=shipped.env).obs_dim

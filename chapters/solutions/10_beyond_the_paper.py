@@ -3,7 +3,7 @@ import numpy as np
 
 from formation_np.baselines import orca, pd_potential
 from formation_np.config import EnvConfig
-from formation_np.env import observation_slices
+from formation_np.observation import observation_slices
 from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
 from formation_np.scenario import Scenario, paper_scenario
 from formation_np.study import with_noise
