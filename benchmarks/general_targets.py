@@ -13,16 +13,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from formation_np import cli
-from formation_np.baselines import CONTROLLERS, ReferenceFeedForward
-from formation_np.observation import observation_width
-from formation_np.evaluate import (EVAL_SECONDS, POLICY_WORK, evaluate_hard, load_policy, metrics,
-                                   random_starts, rollout, shipped_checkpoint, with_noise)
+from formation_np.baselines import baseline_world
+from formation_np.conditions import Condition
+from formation_np.evaluate import (EVAL_SECONDS, POLICY_WORK, load_policy, random_starts, run_condition,
+                                   shipped_checkpoint)
 from formation_np.hard_starts import FAMILIES
+from formation_np.observation import observation_width
 from formation_np.scenario import load_scenario, paper_scenario
 
 SCEN = Path(__file__).resolve().parents[1] / "formation_np" / "scenarios"
@@ -35,33 +37,22 @@ def shape(name):
 
 
 def controllers(general_path):
-    """{name: (policy factory (scenario) -> policy, EnvConfig)}: ORCA in the acceleration world of
-    the neighbours observation, the learned ones in their checkpoints' worlds."""
-    out = {}
+    """{name: (policy, EnvConfig)}: the learned ones in their checkpoints' worlds, ORCA by name
+    in the horizon world as it drives it (the acceleration action, the neighbours observation;
+    with a moving reference, its feed-forward: formation_np.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
-    out["general"] = (lambda sc, p=pol: p, cfg.env)
     hp, hcfg, _ = load_policy(shipped_checkpoint("horizon"))
-    out["horizon"] = (lambda sc, p=hp: p, hcfg.env)
-    ocfg = hcfg.env.replace(action="acceleration", observation="neighbours")
-
-    def orca(sc, cfg=ocfg):
-        moving = bool(np.any(sc.reference_velocity))
-        return CONTROLLERS["orca"](cfg, feedforward=ReferenceFeedForward(sc, cfg.dt) if moving else None)
-    out["orca"] = (orca, ocfg)
-    return out
+    return {"general": (pol, cfg.env), "horizon": (hp, hcfg.env), "orca": ("orca", baseline_world(hcfg.env))}
 
 
-def measure(ctrl, sc, starts, headings, sense=0.0, act=0.0, **env_changes):
+def measure(ctrl, sc, starts, headings, condition: Condition = Condition()) -> dict:
+    """Every controller of ``ctrl`` under ``condition`` from the same starts (the noise, if any,
+    drawn from one seeded stream a controller)."""
     out = {}
-    for name, (make, cfg) in ctrl.items():
+    for name, (pol, cfg) in ctrl.items():
         if name == "horizon" and sc.n_agents != 4:
             continue
-        cfg = cfg.replace(**env_changes)
-        pol = make(sc)
-        if sense or act:
-            pol = with_noise(pol, sc.n_agents, cfg.robot, np.random.default_rng(1), sense, act,
-                             observation=cfg.observation, k_nearest=cfg.k_nearest)
-        m = metrics(rollout(pol, sc, cfg, int(round(EVAL_SECONDS / cfg.dt)), starts, headings))
+        m = run_condition(pol, sc, cfg, replace(condition, starts=(starts, headings), noise_seed=1))
         out[name] = {k: m[k] for k in ("success_rate", "final_error_max", "min_pair_distance",
                                        "steady_speed_rms", "action_sign_flip_rate", "path_length_ratio")}
     return out
@@ -112,14 +103,13 @@ def main(argv=None) -> int:
     sq = paper_scenario()
     p, th = random_starts(np.random.default_rng(0), k, sq, env0)
     for vel in MOVING:
-        from dataclasses import replace
-        add(f"square: moving reference {vel}", measure(ctrl, replace(sq, reference_velocity=np.array(vel)), p, th))
-    add("square: actuation noise 0.1", measure(ctrl, sq, p, th, act=0.1))
-    add("square: sensing noise 0.05 m", measure(ctrl, sq, p, th, sense=0.05))
+        add(f"square: moving reference {vel}", measure(ctrl, sq, p, th, Condition(reference_velocity=vel)))
+    add("square: actuation noise 0.1", measure(ctrl, sq, p, th, Condition(act_noise=0.1)))
+    add("square: sensing noise 0.05 m", measure(ctrl, sq, p, th, Condition(sense_noise=0.05)))
     add("square: own estimates, dropout 0.3, switch every 5",
-        measure(ctrl, sq, p, th, initial_estimate="own", link_dropout=0.3, switch_every=5))
-    for name, (make, cfg) in ctrl.items():
-        h = evaluate_hard(make(sq), sq, cfg, int(round(EVAL_SECONDS / cfg.dt)), 0, 20)
+        measure(ctrl, sq, p, th, Condition(own_estimates=True, link_dropout=0.3, switch_every=5)))
+    for name, (pol, cfg) in ctrl.items():
+        h = run_condition(pol, sq, cfg, Condition(starts="hard", episodes=20, seed=0))
         fams = {f: h["families"][f]["success_rate"] for f in FAMILIES}
         rows.append({"condition": "square: hard suite", "controller": name, **fams})
         print(f"hard suite {name:8s} " + "  ".join(f"{f} {v:.2f}" for f, v in fams.items()), flush=True)

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from formation_np import cli
-from formation_np.baselines import CONTROLLERS, ReferenceFeedForward, baseline_world
-from formation_np.evaluate import (EVAL_SECONDS, load_policy, metrics, random_starts, rollout,
-                                   shipped_checkpoint)
+from formation_np.baselines import baseline_world
+from formation_np.conditions import Condition
+from formation_np.evaluate import load_policy, random_starts, run_condition, shipped_checkpoint
 from formation_np.scenario import Scenario, load_scenario
 
 SWARM = Path(__file__).resolve().parents[1] / "formation_np" / "scenarios" / "swarm"
@@ -104,21 +104,17 @@ def write_files(folder: Path = SWARM) -> list:
 
 
 def controllers(general_path):
-    """{name: (policy factory (scenario) -> policy, EnvConfig)}: ORCA in the acceleration world of
-    the neighbours observation, the learned policy in its checkpoint's world."""
+    """{name: (policy, EnvConfig)}: the learned policy in its checkpoint's world, ORCA by name in
+    that world as it drives it (the acceleration action, the neighbours observation; with a
+    moving reference, its feed-forward: formation_np.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
-    ocfg = baseline_world(cfg.env)
-
-    def orca(sc, c=ocfg):
-        moving = bool(np.any(sc.reference_velocity))
-        return CONTROLLERS["orca"](c, feedforward=ReferenceFeedForward(sc, c.dt) if moving else None)
-    return {"general": (lambda sc: pol, cfg.env), "orca": (orca, ocfg)}
+    return {"general": (pol, cfg.env), "orca": ("orca", baseline_world(cfg.env))}
 
 
 def measure(ctrl, sc, starts, headings) -> dict:
     out = {}
-    for name, (make, cfg) in ctrl.items():
-        m = metrics(rollout(make(sc), sc, cfg, int(round(EVAL_SECONDS / cfg.dt)), starts, headings))
+    for name, (pol, cfg) in ctrl.items():
+        m = run_condition(pol, sc, cfg, Condition(starts=(starts, headings)))
         out[name] = {k: m[k] for k in KEYS}
     return out
 
@@ -129,7 +125,6 @@ def symmetry(ctrl, names=("abreast24", "grid_reversed16", "circle_swap12"), jitt
     """ORCA from each file's exact start and from ``draws`` starts jittered by Gaussian noise of
     each std in ``jitters`` (m, seeded): a deadlock that the jitter lifts is one of symmetry."""
     from dataclasses import replace
-    make, cfg = ctrl["orca"]
     rows = []
     for name in names:
         sc = load_scenario(SWARM / f"{name}.json")

@@ -41,7 +41,7 @@ from formation_np import book, plots
 from formation_np.baselines import orca, pd_potential
 from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
 from formation_np.scenario import paper_scenario
-from formation_np.study import with_noise
+from formation_np.conditions import with_noise
 
 book.show(orca)
 from formation_np.config import EnvConfig

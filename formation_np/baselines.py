@@ -307,3 +307,17 @@ def orca(config: EnvConfig, v_max: float = 1.0, kp: float = 1.0, radius: float =
 #: observation. The evaluation CLI and the study read this registry: adding a controller is
 #: adding an entry, ``CONTROLLERS["mine"] = make`` (README, chapter 10)
 CONTROLLERS = {"pd_potential": pd_potential, "orca": orca}
+
+
+def controller_for(name: str, config: EnvConfig, scenario: Scenario | None = None,
+                   references=None, feedforward: bool = True):
+    """The classical controller ``name`` of :data:`CONTROLLERS` in the world ``config`` for the
+    task ``scenario``: when its reference moves (and ``feedforward`` is on) with the desired
+    points' velocity fed forward, a fresh :class:`ReferenceFeedForward` for the rollouts around
+    ``references`` (B, 3) if given (stateful: the controller serves one batch of rollouts)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"policy must be a callable or one of the controllers {sorted(CONTROLLERS)}, "
+                         f"got {name!r}")
+    moving = scenario is not None and feedforward and bool(np.any(scenario.reference_velocity))
+    return CONTROLLERS[name](config, feedforward=ReferenceFeedForward(scenario, config.dt, references)
+                             if moving else None)

@@ -6,9 +6,12 @@
 A rollout runs the noise-free policy for T steps (default 40 s of simulated time) and does not
 stop at a collision, so the metrics see the whole path. Success of a rollout: every robot within
 ``SUCCESS_TOL`` (0.1 m) of its desired position at the end, and no pair ever below
-``MIN_PAIR`` (0.4 m).
+``MIN_PAIR`` (0.4 m); the strict criterion of the paper's start (``STRICT_TOL``, ``STRICT_PAIR``:
+0.05 m, 0.45 m) beside them.
 
-From Python, :func:`evaluate_policy` evaluates any callable (observations (B, N, O) to actions
+What an evaluation changes (noise, links, a moving reference, a shift, the starts) is one
+:class:`formation_np.conditions.Condition`; :func:`run_condition` runs a policy under one, and
+every evaluation of the package goes through it. From Python, :func:`evaluate_policy` evaluates any callable (observations (B, N, O) to actions
 (B, N, 2), NumPy or torch-backed, float32 or float64) or a classical controller on the CLI's
 starts, conditions and metrics; the CLI is a thin layer over it.
 """
@@ -17,22 +20,36 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from formation_np import cli
+from formation_np.baselines import CONTROLLERS, baseline_world
+# the conditions and their parts, importable from here as before they had their module
+from formation_np.conditions import (Condition, check_conditions, random_starts,  # noqa: F401
+                                     shift_scenario, shift_starts, with_noise)
 from formation_np.config import ENV_RANGES, EnvConfig
 from formation_np.consensus import Consensus
 from formation_np.env import FormationEnv, nearest_distances
-from formation_np.observation import observation_slices, observation_width
+from formation_np.observation import observation_width
 from formation_np.robots import ROBOTS
-from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions, start_box
+from formation_np.scenario import Scenario, load_scenario, paper_scenario
 
+#: success of a rollout: every robot within SUCCESS_TOL (m) of its desired position at the end,
+#: no pair ever below MIN_PAIR (m)
 SUCCESS_TOL = 0.1
 MIN_PAIR = 0.4
+#: the strict criterion of the paper's start (the result the paper reports, what training's
+#: periodic evaluation ranks first): every robot within STRICT_TOL (m), no pair below STRICT_PAIR (m)
+STRICT_TOL, STRICT_PAIR = 0.05, 0.45
 EVAL_SECONDS = 40.0
+
+
+def strict(final_error_max: float, min_pair: float) -> float:
+    """1.0 if a paper-start rollout meets the strict criterion (STRICT_TOL, STRICT_PAIR), else 0.0."""
+    return float(final_error_max <= STRICT_TOL and min_pair >= STRICT_PAIR)
 
 
 @dataclass
@@ -287,51 +304,6 @@ def concat_rollouts(parts: list) -> Rollout:
                    dt=parts[0].dt, pair_min=pair)
 
 
-def shift_scenario(scenario: Scenario, shift) -> Scenario:
-    """The same task moved by (x, y) m and turned by theta rad about the origin: its start, its
-    headings and its reference [x_c, y_c, theta_c] (``evaluate --shift X Y THETA``)."""
-    x, y, th = (float(v) for v in shift)
-    starts, headings = shift_starts(scenario.initial_positions[None], scenario.initial_headings[None], shift)
-    ref = scenario.reference + [0.0, 0.0, th]
-    ref[:2] = shift_starts(scenario.reference[None, None, :2], np.zeros((1, 1)), shift)[0][0, 0]
-    return replace(scenario, initial_positions=starts[0], initial_headings=headings[0], reference=ref)
-
-
-def shift_starts(starts: np.ndarray, headings: np.ndarray, shift):
-    """Starts (K, N, 2) m and headings (K, N) rad turned by theta about the origin, then moved
-    by (x, y): the rigid motion of :func:`shift_scenario`."""
-    x, y, th = (float(v) for v in shift)
-    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-    return np.asarray(starts, float) @ R.T + [x, y], np.asarray(headings, float) + th
-
-
-def with_noise(policy, n_agents: int, robot: str, rng: np.random.Generator, sense: float = 0.0,
-               act: float = 0.0, observation: str = "neighbours", k_nearest: int = 3,
-               own_state: bool = True):
-    """Wrap a policy with Gaussian sensing noise of std ``sense`` (m) on every observed position
-    (the error to the target and the relative positions; of the "local" observation only the
-    slots that hold a robot: a padded slot stays zero, as :class:`formation_np.tasks.TaskWorld`
-    trains it) and actuation noise of std ``act`` (in units of the action's full scale) on its
-    output, clipped to [-1, 1]."""
-    sl = observation_slices(n_agents, observation, robot, k_nearest, own_state)
-    names = [n for n in ("error", "rel_pos", "pos") if n in sl]
-
-    def noisy(obs):
-        obs = obs.copy()
-        if sense:
-            for name in names:
-                draw = sense * rng.standard_normal(obs[..., sl[name]].shape)
-                if name == "rel_pos" and "mask" in sl:          # (x, y) of present slots only
-                    draw *= np.repeat(obs[..., sl["mask"]], 2, axis=-1)
-                obs[..., sl[name]] += draw
-        a = policy(obs)
-        if act:
-            a = np.clip(a + act * rng.standard_normal(a.shape), -1.0, 1.0)
-        return a
-
-    return noisy
-
-
 def evaluate_hard(policy, scenario: Scenario, config: EnvConfig, steps: int, seed: int = 0,
                   k: int = 20, policy_for=None) -> dict:
     """Success of ``policy`` on every family of :mod:`formation_np.hard_starts` (k starts each):
@@ -352,17 +324,33 @@ def evaluate_hard(policy, scenario: Scenario, config: EnvConfig, steps: int, see
     return {"families": fams, **_summary(_join_terms(terms))}
 
 
-def random_starts(rng: np.random.Generator, k: int, scenario: Scenario, config: EnvConfig,
-                  half_width: float | None = None):
-    """k random starts (positions (k, N, 2), headings (k, N)) drawn like the training resets:
-    uniform in the box [-w, w]^2 of :func:`formation_np.scenario.start_box` (it holds the
-    targets and grows with N at ``config.random_density``), or of ``half_width`` w (m) if given."""
-    w = (start_box(scenario.targets(), config.random_half_width, config.random_density)
-         if half_width is None else half_width)
-    p = random_positions(rng, k, scenario.n_agents, w, config.random_min_separation)
-    th = rng.uniform(-np.pi, np.pi, (k, scenario.n_agents)) if config.random_headings \
-        else np.broadcast_to(scenario.initial_headings, (k, scenario.n_agents)).copy()
-    return p, th
+def run_condition(policy, scenario: Scenario, env_cfg: EnvConfig, condition: Condition = Condition(),
+                  steps: int | None = None, names=lambda p: p) -> dict:
+    """The metrics of ``policy`` in ``scenario`` and the world ``env_cfg`` under ``condition``
+    (:class:`formation_np.conditions.Condition`: the world, the task and the policy changed as
+    it says, from its starts): :func:`metrics` of its rollouts of ``steps`` steps (default
+    40 s), for "hard" starts :func:`evaluate_hard`'s (with "families"). Every evaluation of the
+    package runs through here (``evaluate_policy``, the study, the learners' validation).
+
+    ``policy``: a deterministic callable (B, N, O) -> (B, N, 2), or the name of a classical
+    controller of :data:`formation_np.baselines.CONTROLLERS`, which then runs with its own
+    interface (:func:`formation_np.baselines.baseline_world` of ``env_cfg``) and, with a moving
+    reference, its feed-forward (``Condition.feedforward``). ``names``: how an error names a
+    parameter (the CLI passes its flags)."""
+    if isinstance(policy, str):
+        env_cfg = baseline_world(env_cfg)
+    scenario, env_cfg, starts, headings = condition.apply(scenario, env_cfg, names)
+    steps = steps if steps is not None else int(round(EVAL_SECONDS / env_cfg.dt))
+    rng = condition.noise_rng()                   # one stream for all batches of this evaluation
+
+    def policy_for(references=None):
+        """The policy of one batch of rollouts around ``references`` (None: the scenario's)."""
+        return condition.policy(policy, scenario, env_cfg, rng, references)
+
+    if isinstance(condition.starts, str) and condition.starts == "hard":
+        return evaluate_hard(None, scenario, env_cfg, steps, condition.seed, condition.episodes or 20,
+                             policy_for=policy_for)
+    return metrics(rollout(policy_for(), scenario, env_cfg, steps, starts, headings))
 
 
 # ---- CLI --------------------------------------------------------------------------------------
@@ -429,37 +417,6 @@ def resolve_scenario(scenario="paper", formation=None):
         return "file", load_scenario(scenario)
     raise TypeError(f"scenario must be one of {START_KINDS}, a Scenario or a scenario file, "
                     f"got {type(scenario).__name__}")
-
-
-def check_conditions(sense_noise=0.0, act_noise=0.0, link_dropout=0.0, switch_every=0,
-                     reference_velocity=None, shift=None, name=lambda p: p) -> None:
-    """ValueError unless every evaluation condition lies in its range; the message names the
-    parameter as ``name(parameter)`` (the CLI passes its flag's name)."""
-    def bad(param, what, value):
-        raise ValueError(f"{name(param)} must be {what}, got {value}")
-    for param, v in (("sense_noise", sense_noise), ("act_noise", act_noise), ("link_dropout", link_dropout)):
-        if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v):
-            bad(param, "a finite number", v)
-    if not 0.0 <= sense_noise <= 10.0:
-        bad("sense_noise", "a standard deviation in [0, 10] m", sense_noise)
-    if not 0.0 <= act_noise <= 10.0:
-        bad("act_noise", "a standard deviation in [0, 10] (units of the action's full scale)", act_noise)
-    if not 0.0 <= link_dropout < 1.0:
-        bad("link_dropout", "a probability in [0, 1)", link_dropout)
-    if (isinstance(switch_every, bool) or not isinstance(switch_every, (int, np.integer))
-            or not 0 <= switch_every <= 10 ** 6):
-        bad("switch_every", "an integer number of steps in [0, 1e6]", switch_every)
-    if reference_velocity is not None:
-        vel = np.asarray(reference_velocity, float)
-        if vel.shape != (3,) or not np.all(np.isfinite(vel)):
-            bad("reference_velocity", "three finite numbers (vx, vy, w)", reference_velocity)
-        if np.hypot(vel[0], vel[1]) > 1.0 or abs(vel[2]) > 1.0:
-            bad("reference_velocity", "a speed of at most 1 m/s (the robots' v_max) and a turn rate "
-                "of at most 1 rad/s", list(reference_velocity))
-    if shift is not None:
-        sh = np.asarray(shift, float)
-        if sh.shape != (3,) or not np.all(np.isfinite(sh)) or np.abs(sh).max() > 1e4:
-            bad("shift", "three numbers (x m, y m, theta rad) within +-1e4", list(shift))
 
 
 def outside_training(tasks, scenario: Scenario) -> str | None:
@@ -541,64 +498,24 @@ def evaluate_policy(policy, scenario="random", *, formation=None, env="horizon",
     if not isinstance(env, EnvConfig):
         raise TypeError(f"env must be an EnvConfig or a preset name, got {type(env).__name__}")
     kind, scenario = resolve_scenario(scenario, formation)
-    env_cfg = env.replace(link_dropout=link_dropout, switch_every=int(switch_every), link_seed=seed,
-                          **({"initial_estimate": "own"} if own_estimates else {}))
-    if reference_velocity is not None:
-        scenario = replace(scenario, reference_velocity=np.array(reference_velocity, float))
-    steps = steps if steps is not None else int(round(EVAL_SECONDS / env_cfg.dt))
-    rng = np.random.default_rng(seed)
-    if kind == "random":
-        k = episodes or 100
-        try:
-            starts, headings = random_starts(rng, k, scenario, env_cfg, start_box)
-        except ValueError as e:
-            if start_box is None:
-                raise
-            raise ValueError(f"{names('start_box')} {start_box:g}: {e}") from None
-    else:
-        k = episodes or 1
-        starts = np.broadcast_to(scenario.initial_positions, (k, scenario.n_agents, 2))
-        headings = np.broadcast_to(scenario.initial_headings, (k, scenario.n_agents))
-    if shift is not None:
-        # the whole task moves: its start (so the hard families, drawn from the scenario, move
-        # with it) and its reference
-        scenario = shift_scenario(scenario, shift)
-        starts, headings = shift_starts(starts, headings, shift)
-    controller = policy if isinstance(policy, str) else None
-    if controller is not None:
-        from formation_np.baselines import CONTROLLERS, baseline_world
-        if controller not in CONTROLLERS:
+    if isinstance(policy, str):
+        if policy not in CONTROLLERS:
             raise ValueError(f"policy must be a callable or one of the controllers {sorted(CONTROLLERS)}, "
                              f"got {policy!r}")
-        # the baselines' own interface: the acceleration action and the "neighbours" observation
-        env_cfg = baseline_world(env_cfg)
     elif callable(policy):
         policy = as_actions(policy, obs_dtype)
     else:
         raise TypeError(f"policy must be a callable (B, N, O) -> (B, N, 2) or a controller's name, "
                         f"got {type(policy).__name__}")
-    noise_rng = np.random.default_rng([seed, 1])
-
-    def policy_for(references=None):
-        """The policy of one batch of rollouts around ``references`` (None: the scenario's)."""
-        pol = policy
-        if controller is not None:
-            from formation_np.baselines import CONTROLLERS, ReferenceFeedForward
-            # a moving reference: the desired points' velocity fed forward, in every family
-            moving = bool(np.any(scenario.reference_velocity))
-            pol = CONTROLLERS[controller](env_cfg, feedforward=ReferenceFeedForward(
-                scenario, env_cfg.dt, references) if moving else None)
-        if sense_noise or act_noise:
-            pol = with_noise(pol, scenario.n_agents, env_cfg.robot, noise_rng, sense_noise, act_noise,
-                             observation=env_cfg.observation, k_nearest=env_cfg.k_nearest,
-                             own_state=env_cfg.own_state)
-        return pol
-
-    if kind == "hard":
-        m = evaluate_hard(None, scenario, env_cfg, steps, seed, k=episodes or 20, policy_for=policy_for)
-    else:
-        m = metrics(rollout(policy_for(), scenario, env_cfg, steps, starts, headings))
-    m.update(robot=env_cfg.robot, scenario=kind if kind != "file" else scenario.source or "custom",
+    # the flags as one condition: the link failures drawn from the seed, the noise from [seed, 1]
+    condition = Condition(own_estimates=bool(own_estimates), link_dropout=link_dropout,
+                          switch_every=int(switch_every), link_seed=int(seed),
+                          reference_velocity=reference_velocity, shift=shift, sense_noise=sense_noise,
+                          act_noise=act_noise, starts=kind if kind in ("random", "hard") else "scenario",
+                          episodes=episodes, seed=int(seed), start_box=start_box)
+    steps = steps if steps is not None else int(round(EVAL_SECONDS / env.dt))
+    m = run_condition(policy, scenario, env, condition, steps, names)
+    m.update(robot=env.robot, scenario=kind if kind != "file" else scenario.source or "custom",
              seed=int(seed), steps=steps, sense_noise=sense_noise, act_noise=act_noise,
              own_estimates=bool(own_estimates), link_dropout=link_dropout, switch_every=int(switch_every),
              reference_velocity=None if reference_velocity is None else [float(v) for v in reference_velocity])
@@ -632,7 +549,6 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=cli.positive_int, default=None, help="steps a rollout (default: 40 s)")
     ap.add_argument("--shift", type=cli.finite_float, nargs=3, metavar=("X", "Y", "THETA"), default=None,
                     help="move and turn the formation's reference to [x_c, y_c, theta_c]")
-    from formation_np.baselines import CONTROLLERS      # baselines reads this module's world
     ap.add_argument("--controller", default="learned", choices=["learned", *CONTROLLERS],
                     help="the learned policy (default) or a classical baseline (formation_np.baselines), "
                          "which runs in --checkpoint's world if given (--policy does not apply)")

@@ -35,14 +35,16 @@ import argparse
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from formation_np import cli
-from formation_np.baselines import CONTROLLERS, ReferenceFeedForward
-from formation_np.evaluate import (EVAL_SECONDS, POLICY_WORK, evaluate_hard, load_policy, metrics,
-                                   random_starts, rollout, shipped_checkpoint, with_noise)
+from formation_np.baselines import CONTROLLERS, baseline_world
+from formation_np.conditions import Condition
+from formation_np.evaluate import (EVAL_SECONDS, POLICY_WORK, load_policy, random_starts, rollout,
+                                   run_condition, shipped_checkpoint)
 from formation_np.scenario import Scenario, load_scenario, paper_scenario
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -114,18 +116,12 @@ def _learned(robot: str) -> dict:
     return out
 
 
-def baselines(env_cfg, scenario: Scenario | None = None, feedforward: bool = True) -> dict:
-    """{name: (policy, world)} for the classical controllers in the world ``env_cfg`` with
-    ``action = "acceleration"`` (their interface). When ``scenario``'s reference moves and
-    ``feedforward`` is on, each gets the desired points' velocity fed forward (a fresh stateful
-    :class:`~formation_np.baselines.ReferenceFeedForward`: the entry serves one rollout)."""
-    cfg = env_cfg.replace(action="acceleration")
-    moving = scenario is not None and np.any(scenario.reference_velocity)
-    out = {}
-    for name, make in CONTROLLERS.items():
-        ff = ReferenceFeedForward(scenario, cfg.dt) if (moving and feedforward) else None
-        out[name] = (make(cfg, feedforward=ff), cfg)
-    return out
+def baselines(env_cfg) -> dict:
+    """{name: (name, world)} for the classical controllers in the world ``env_cfg`` as they
+    drive it (:func:`~formation_np.baselines.baseline_world`: the acceleration action, the
+    "neighbours" observation). A controller is built by name for each evaluation
+    (:meth:`Condition.policy`: with a moving reference, its feed-forward)."""
+    return {name: (name, baseline_world(env_cfg)) for name in CONTROLLERS}
 
 
 def reference_env(robot: str):
@@ -137,25 +133,28 @@ def reference_env(robot: str):
     return load_policy(path)[1].env
 
 
-def controllers(robot: str = "unicycle", scenario: Scenario | None = None, **changes) -> dict:
+def controllers(robot: str = "unicycle") -> dict:
     """Every controller of ``robot`` in its own world: {name: (policy, EnvConfig)}.
 
     The learned policies run in the world of their checkpoint (the gamma = 0.001 policies with
-    the acceleration action, ``horizon`` with the velocity action); the baselines in the gamma =
-    0.001 policy's world with the acceleration action, and with velocity feed-forward when the
-    ``scenario``'s reference moves. ``changes`` (EnvConfig fields: the condition under test) are
-    applied to every world alike with ``EnvConfig.replace``. A learned policy that is not shipped
-    yet is (None, None)."""
-    learned = _learned(robot)
-    base_env = reference_env(robot)
-    out = {name: (pol, None if cfg is None else cfg.replace(**changes)) for name, (pol, cfg) in learned.items()}
-    out.update(baselines(base_env.replace(**changes), scenario))
+    the acceleration action, ``horizon`` with the velocity action); the baselines (by name,
+    :func:`baselines`) in the gamma = 0.001 policy's world with the acceleration action. A
+    condition (:class:`formation_np.conditions.Condition`, :func:`run`) changes every world
+    alike. A learned policy that is not shipped yet is (None, None)."""
+    out = dict(_learned(robot))
+    out.update(baselines(reference_env(robot)))
     return out
 
 
-def run(policy, scenario: Scenario, env_cfg, starts=None, headings=None) -> dict:
-    """The study's metrics (KEYS and QUALITY) of one batch of 40 s rollouts."""
-    m = metrics(rollout(policy, scenario, env_cfg, int(round(EVAL_SECONDS / env_cfg.dt)), starts, headings))
+def run(policy, scenario: Scenario, env_cfg, starts=None, headings=None,
+        condition: Condition = Condition()) -> dict:
+    """The study's metrics (KEYS and QUALITY) of one batch of 40 s rollouts of ``policy`` (a
+    callable, or a baseline's name) under ``condition``, from ``starts`` (K, N, 2) and
+    ``headings`` (K, N) if given, else from the scenario's start
+    (:func:`formation_np.evaluate.run_condition`)."""
+    if starts is not None:
+        condition = replace(condition, starts=(starts, headings))
+    m = run_condition(policy, scenario, env_cfg, condition)
     return {k: m[k] for k in KEYS + QUALITY}
 
 
@@ -270,12 +269,10 @@ def section_noise(k: int, sc: Scenario, out: Path) -> tuple[list, list]:
     ctrl = controllers("unicycle")
     p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
     for sense, act in NOISE:
-        def measure(pol, cfg):
-            return run(with_noise(pol, sc.n_agents, cfg.robot, np.random.default_rng(1), sense, act,
-                                  observation=cfg.observation, k_nearest=cfg.k_nearest,
-                                  own_state=cfg.own_state), sc, cfg, p, th)
+        noisy = Condition(sense_noise=sense, act_noise=act, noise_seed=1)   # one stream a controller
         rows += _measure_all(ctrl, {"section": "noise", "condition": f"sensing {sense} m, actuation {act}",
-                                    "sensing sigma (m)": sense, "actuation sigma": act}, measure)
+                                    "sensing sigma (m)": sense, "actuation sigma": act},
+                             lambda pol, cfg: run(pol, sc, cfg, p, th, noisy))
     for r in rows:
         if r["actuation sigma"] == 0.0 and "success_rate" in r:
             curves.setdefault(r["controller"], []).append((r["sensing sigma (m)"], r["success_rate"]))
@@ -304,16 +301,17 @@ def section_moving(k: int) -> tuple[list, list]:
     """d: a reference moving at constant velocity (unicycle, random starts). The baselines get
     the desired point's velocity fed forward; their rows without it show the lag it removes."""
     rows = []
-    p, th = random_starts(np.random.default_rng(0), k, paper_scenario(), reference_env("unicycle"))
+    sc = paper_scenario()
+    p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
+    ctrl = controllers("unicycle")
+    no_ff = {name + NO_FF: entry for name, entry in baselines(reference_env("unicycle")).items()}
     for vel in MOVING:
-        moving = Scenario(reference_velocity=vel)
-        ctrl = controllers("unicycle", moving)
-        base_env = ctrl[BASELINES[0]][1]
-        ctrl.update({name + NO_FF: entry for name, entry in
-                     baselines(base_env, moving, feedforward=False).items()})
-        rows += _measure_all(ctrl, {"section": "moving", "condition": f"reference velocity {vel}",
-                                    "reference velocity (m/s, m/s, rad/s)": str(vel)},
-                             lambda pol, cfg: run(pol, moving, cfg, p, th))
+        moving = Condition(reference_velocity=vel)
+        row = {"section": "moving", "condition": f"reference velocity {vel}",
+               "reference velocity (m/s, m/s, rad/s)": str(vel)}
+        rows += _measure_all(ctrl, row, lambda pol, cfg: run(pol, sc, cfg, p, th, moving))
+        rows += _measure_all(no_ff, row, lambda pol, cfg: run(pol, sc, cfg, p, th,
+                                                            replace(moving, feedforward=False)))
     md = ["## d. A moving reference (random starts)", "",
           "The reference moves at (v_x, v_y, ω). PD and ORCA get the desired point's velocity "
           "v_d = R(-θ_c) v_xy + ω J f_i as feed-forward (`baselines.ReferenceFeedForward`; ORCA "
@@ -334,11 +332,12 @@ def section_links(k: int, sc: Scenario) -> tuple[list, list]:
     """e: consensus from the robots' own initial estimates over intermittent and switching links."""
     rows = []
     p, th = random_starts(np.random.default_rng(0), k, sc, reference_env("unicycle"))
+    ctrl = controllers("unicycle")
     for drop, switch in LINKS:
-        ctrl = controllers("unicycle", initial_estimate="own", link_dropout=drop, switch_every=switch)
+        lossy = Condition(own_estimates=True, link_dropout=drop, switch_every=switch)
         rows += _measure_all(ctrl, {"section": "links", "condition": f"link dropout {drop}, switch every {switch}",
                                     "link dropout": drop, "switch every (steps)": switch},
-                             lambda pol, cfg: run(pol, sc, cfg, p, th))
+                             lambda pol, cfg: run(pol, sc, cfg, p, th, lossy))
     md = ["## e. Consensus from the robots' own estimates over unreliable links (random starts)", "",
           "Each robot starts estimating the reference at its own position and heading; robot 1 sees "
           "the true reference.", "",
@@ -353,7 +352,7 @@ def section_hard(sc: Scenario, k: int = 20, seed: int = 0) -> tuple[list, list]:
     from formation_np.hard_starts import FAMILIES
     rows = []
     def measure(pol, cfg):
-        h = evaluate_hard(pol, sc, cfg, int(round(EVAL_SECONDS / cfg.dt)), seed, k)
+        h = run_condition(pol, sc, cfg, Condition(starts="hard", episodes=k, seed=seed))
         fam = {f: h["families"][f]["success_rate"] for f in FAMILIES}
         return {**fam, "worst family": min(FAMILIES, key=fam.get), "success_rate": h["success_rate"],
                 "collision_rate": h["collision_rate"], "min_pair_distance": h["min_pair_distance"]}
@@ -387,7 +386,7 @@ def section_shapes(k: int, runs: Path, out: Path) -> tuple[list, list]:
             ctrl["learned"] = (pol_s, cfg_s.env)
         # the general policy: one set of weights for every shape and N
         ctrl.update({f"{g} (one policy, all shapes)": entry for g, entry in general.items() if entry[0] is not None})
-        ctrl.update(baselines(base_env, shape))
+        ctrl.update(baselines(base_env))
         for cname, (pol, cfg) in ctrl.items():
             a, b = run(pol, shape, cfg), run(pol, shape, cfg, ps, ths)
             rows.append({"section": "shapes", "condition": f"shape {name}",
@@ -399,7 +398,9 @@ def section_shapes(k: int, runs: Path, out: Path) -> tuple[list, list]:
             rows.append({"section": "shapes", "condition": f"shape {name}",
                          "shape": f"{name} (N={shape.n_agents})", "controller": "learned (not trained)"})
         shown = next((c for c in ctrl if "general" in c), "learned" if "learned" in ctrl else "orca")
-        pol, cfg = ctrl[shown]                        # static reference: no feed-forward state
+        pol, cfg = ctrl[shown]
+        if isinstance(pol, str):                      # a baseline by name, in its own world
+            pol, cfg = Condition().policy(pol, shape, cfg), baseline_world(cfg)
         ro = rollout(pol, shape, cfg, int(round(EVAL_SECONDS / cfg.dt)))
         sub = plots.trajectories(ro, title=f"{name}: {shown}")
         cli.save_figure(sub, out / f"study_shape_{name}.png", dpi=90)

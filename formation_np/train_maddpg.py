@@ -24,7 +24,9 @@ from formation_np import checkpoint, cli, resume_checks
 from formation_np.config import TrainConfig, preset
 from formation_np.env import FormationEnv
 from formation_np.observation import observation_slices
-from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
+from formation_np.conditions import Condition
+# the strict criterion of the paper's start lives beside the success tolerances; importable from here as before
+from formation_np.evaluate import EVAL_SECONDS, STRICT_PAIR, STRICT_TOL, run_condition, strict  # noqa: F401
 from formation_np.learners import Evaluation, LearnerSpec
 from formation_np.maddpg import MADDPG, network_sizes
 from formation_np.parallel import ParallelMADDPG
@@ -32,17 +34,10 @@ from formation_np.replay import ReplayBuffer
 from formation_np.scenario import Scenario
 
 EVAL_SEED = 12345
-#: the result criterion of the paper start: every robot within 0.05 m, no pair below 0.45 m
-STRICT_TOL, STRICT_PAIR = 0.05, 0.45
 #: quality metrics of :func:`formation_np.evaluate.metrics` recorded for the random starts
 RANDOM_QUALITY = ("steady_speed_rms", "action_sign_flip_rate", "path_length_ratio")
 #: what the harness adds to every evaluation (formation_np.train)
 LOOP_COLUMNS = ["transitions", "updates", "seconds", "approx_error", "critic_loss"]
-
-
-def strict(final_error_max: float, min_pair: float) -> float:
-    """1.0 if a paper-start rollout meets the result criterion (STRICT_TOL, STRICT_PAIR), else 0.0."""
-    return float(final_error_max <= STRICT_TOL and min_pair >= STRICT_PAIR)
 
 
 def evaluation_columns(cfg: TrainConfig) -> list:
@@ -60,17 +55,17 @@ def eval_columns(cfg: TrainConfig) -> list:
 
 # ---- evaluation -----------------------------------------------------------------------------------
 def evaluate_agent(agent: MADDPG, scenario: Scenario, cfg: TrainConfig, n_random: int) -> dict:
-    """Deterministic 40 s rollouts from the paper start and ``n_random`` fixed random starts."""
+    """Deterministic 40 s rollouts from the paper start and ``n_random`` fixed random starts
+    (seed ``EVAL_SEED``): two :class:`formation_np.conditions.Condition`."""
     env_cfg = cfg.env
-    steps = int(round(EVAL_SECONDS / env_cfg.dt))
-    paper = metrics(rollout(agent.policy, scenario, env_cfg, steps))
+    paper = run_condition(agent.policy, scenario, env_cfg, Condition(starts="scenario"))
     out = {"paper_final_error_max": paper["final_error_max"],
            "paper_min_pair": paper["min_pair_distance"],
            "paper_success": paper["success_rate"],
            "paper_strict": strict(paper["final_error_max"], paper["min_pair_distance"])}
     if n_random:
-        p, th = random_starts(np.random.default_rng(EVAL_SEED), n_random, scenario, env_cfg)
-        rnd = metrics(rollout(agent.policy, scenario, env_cfg, steps, p, th))
+        rnd = run_condition(agent.policy, scenario, env_cfg,
+                            Condition(starts="random", episodes=n_random, seed=EVAL_SEED))
         out["random_success"] = rnd["success_rate"]
         out["random_final_error_mean"] = rnd["final_error_mean"]
         for k in RANDOM_QUALITY:                # does it come to rest, chatter, detour?

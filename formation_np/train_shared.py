@@ -31,14 +31,15 @@ import numpy as np
 from formation_np import cli
 from formation_np.config import TaskConfig, TrainConfig, preset
 from formation_np.observation import observation_slices
-from formation_np.evaluate import EVAL_SECONDS, metrics, random_starts, rollout
+from formation_np.conditions import Condition
+from formation_np.evaluate import EVAL_SECONDS, random_starts, run_condition, strict
 from formation_np.learners import Evaluation, LearnerSpec
 from formation_np.parallel import ParallelSharedMADDPG
 from formation_np.replay import NeighbourhoodReplay
 from formation_np.scenario import paper_scenario
 from formation_np.shared import SharedMADDPG, network_sizes
 from formation_np.tasks import TaskWorld, draw_start, random_task, start_box
-from formation_np.train_maddpg import LOOP_COLUMNS, strict
+from formation_np.train_maddpg import LOOP_COLUMNS
 
 VALIDATION_SEED = 2024
 #: the keys of :func:`evaluate_shared`
@@ -73,10 +74,11 @@ def validation_tasks(tasks: TaskConfig, env_cfg, starts_per_task: int = 4, seed:
 def evaluate_shared(policy, cfg: TrainConfig, val: list) -> dict:
     """40 s rollouts of ``policy`` on the validation set ``val`` and from the paper's start.
     Success as :func:`formation_np.evaluate.metrics` defines it; strict paper start as the
-    per-agent learner's (:func:`formation_np.train_maddpg.strict`: every robot within 0.05 m, no
-    pair below 0.45 m)."""
-    steps = int(round(EVAL_SECONDS / cfg.env.dt))
-    rows = [(metrics(rollout(policy, sc, cfg.env, steps, p, th)), moving) for sc, p, th, moving in val]
+    per-agent learner's (:func:`formation_np.evaluate.strict`: every robot within 0.05 m, no
+    pair below 0.45 m). Each batch is one :class:`formation_np.conditions.Condition` (its
+    starts given; a moving task carries its own reference velocity)."""
+    rows = [(run_condition(policy, sc, cfg.env, Condition(starts=(p, th))), moving)
+            for sc, p, th, moving in val]
     w = np.array([m["episodes"] for m, _ in rows], float)
 
     def mean(key, sel=None):
@@ -85,7 +87,7 @@ def evaluate_shared(policy, cfg: TrainConfig, val: list) -> dict:
         return float((v * w)[sel].sum() / w[sel].sum())
 
     moving = np.array([mv for _, mv in rows])
-    paper = metrics(rollout(policy, paper_scenario(), cfg.env, steps))
+    paper = run_condition(policy, paper_scenario(), cfg.env, Condition(starts="scenario"))
     return {"val_success": mean("success_rate"), "val_success_static": mean("success_rate", ~moving),
             "val_success_moving": mean("success_rate", moving),
             "val_final_error_mean": mean("final_error_mean"),

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from formation_np import study
-from formation_np.study import main, with_noise
+from formation_np.conditions import Condition, with_noise
+from formation_np.study import main
 
 
 @pytest.fixture
@@ -48,7 +49,7 @@ def test_study_quick_writes_tables(tmp_path, monkeypatch):
 
 def test_controllers_run_in_their_own_worlds(horizon_shipped):
     from formation_np.scenario import Scenario
-    ctrl = study.controllers("unicycle", link_dropout=0.3)
+    ctrl = study.controllers("unicycle")
     assert set(ctrl) == {"learned γ=0.001", "learned horizon γ=0.9", "learned general γ=0.9",
                          "pd_potential", "orca"}
     actions = {name: cfg.action for name, (_, cfg) in ctrl.items()}
@@ -56,19 +57,41 @@ def test_controllers_run_in_their_own_worlds(horizon_shipped):
                        "learned general γ=0.9": "velocity", "pd_potential": "acceleration",
                        "orca": "acceleration"}
     assert ctrl["learned general γ=0.9"][1].observation == "local"    # the shared policy's own world
-    assert {cfg.link_dropout for _, cfg in ctrl.values()} == {0.3}     # the condition, in every world
     assert ctrl["learned horizon γ=0.9"][1].reward == "progress"      # the checkpoint's own world
     assert list(study.controllers("point")) == ["learned γ=0.001", "pd_potential", "orca"]
+    # a condition changes every world alike
+    lossy = Condition(own_estimates=True, link_dropout=0.3)
+    worlds = {name: lossy.world(cfg) for name, (_, cfg) in ctrl.items()}
+    assert {(w.link_dropout, w.initial_estimate) for w in worlds.values()} == {(0.3, "own")}
+    assert {n: w.action for n, w in worlds.items()} == actions         # and nothing else
     # a moving reference: the baselines get the desired point's velocity fed forward
-    from formation_np.env import observation_slices
+    from formation_np.observation import observation_slices
     obs = np.zeros((1, 4, 20))                                         # every robot on target, at rest,
     obs[..., observation_slices(4)["rel_pos"]] = 5.0                   # the others far away
-    moving = study.controllers("unicycle", Scenario(reference_velocity=(0.1, 0.0, 0.0)))
-    still = study.controllers("unicycle", Scenario())
+    moving, still = Scenario(reference_velocity=(0.1, 0.0, 0.0)), Scenario()
     for name in ("orca", "pd_potential"):
-        np.testing.assert_allclose(still[name][0](obs), 0.0)
-        a = moving[name][0](obs)
+        cfg = ctrl[name][1]
+        np.testing.assert_allclose(Condition().policy(name, still, cfg)(obs), 0.0)
+        a = Condition().policy(name, moving, cfg)(obs)
         assert np.all(a[..., 0] > 0) and np.allclose(a[..., 1], 0.0), (name, a)
+        lag = Condition(feedforward=False).policy(name, moving, cfg)(obs)
+        np.testing.assert_allclose(lag, 0.0)                           # without it: the error alone
+
+
+def test_every_rollout_of_a_section_runs_under_its_condition(monkeypatch):
+    """section_links: every controller's rollouts run with the robots' own estimates and the
+    row's link dropout and switching, in the controller's own world."""
+    from formation_np import evaluate
+    seen, real = [], evaluate.rollout
+    monkeypatch.setattr(evaluate, "rollout", lambda pol, sc, cfg, *a, **k: (seen.append(cfg), real(pol, sc, cfg, *a, **k))[1])
+    monkeypatch.setattr(evaluate, "EVAL_SECONDS", 1.0)                 # a few steps, not 40 s
+    _, rows = study.section_links(1, study.paper_scenario())
+    n = len(study.controllers("unicycle"))
+    assert len(seen) == len(rows) == n * len(study.LINKS)
+    for k, (drop, switch) in enumerate(study.LINKS):
+        got = seen[k * n:(k + 1) * n]
+        assert {(c.initial_estimate, c.link_dropout, c.switch_every) for c in got} == {("own", drop, switch)}
+        assert {c.action for c in got} == {"acceleration", "velocity"}
 
 
 def test_rows_of_a_missing_policy_are_marked(tmp_path, monkeypatch):

@@ -6,7 +6,7 @@ from formation_np.config import EnvConfig
 from formation_np.observation import observation_slices
 from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
 from formation_np.scenario import Scenario, paper_scenario
-from formation_np.study import with_noise
+from formation_np.conditions import with_noise
 
 
 def keep_right(policy, n_agents: int, robot: str, angle: float = 0.3):
