@@ -65,16 +65,20 @@ class Condition:
     starts (the fields: the module docstring's table). ``Condition()`` changes nothing and
     starts from the scenario's own start; every field is checked on construction (ValueError
     naming the field)."""
+    # the world (EnvConfig fields; None keeps the world's own): Condition.world
     own_estimates: bool = False
     link_dropout: float | None = None
     switch_every: int | None = None
     link_seed: int | None = None
+    # the task: Condition.apply
     reference_velocity: tuple | None = None
     shift: tuple | None = None
+    # the policy: Condition.policy
     sense_noise: float = 0.0
     act_noise: float = 0.0
     noise_seed: object = None
     feedforward: bool = True
+    # the starts: Condition.draw_starts
     starts: object = "scenario"
     episodes: int | None = None
     seed: int = 0
