@@ -41,11 +41,11 @@ from formation_np import book, plots
 from formation_np.baselines import orca, pd_potential
 from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
 from formation_np.scenario import paper_scenario
-from formation_np.study import with_noise
+from formation_np.conditions import with_noise
 
 book.show(orca)
 from formation_np.config import EnvConfig
-from formation_np.env import observation_slices
+from formation_np.observation import observation_slices
 point_cfg = EnvConfig(robot="point", random_headings=False)
 sl = observation_slices(4, "neighbours", "point")
 for gap in (0.5, 1.2):
