@@ -38,7 +38,7 @@ def shape(name):
 
 def controllers(general_path):
     """{name: (policy, EnvConfig)}: the learned ones in their checkpoints' worlds, ORCA by name
-    in the horizon world as it drives it (the acceleration action, the neighbours observation;
+    in the horizon world as it drives it (the acceleration action, the "all" observation;
     with a moving reference, its feed-forward: formation_np.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
     hp, hcfg, _ = load_policy(shipped_checkpoint("horizon"))
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     # memory and work: the largest batch is k starts of the largest formation, at the smallest dt
     n_max = max(shape(name).n_agents for name in SHAPES)
     dt = min(cfg.dt for _, cfg in ctrl.values())
-    width = observation_width(n_max, "neighbours", env0.robot)
+    width = observation_width(n_max, "all", env0.robot)
     cli.check_rollout_budget(k, int(round(EVAL_SECONDS / dt)), n_max, what="--episodes",
                              obs_dim=width, policy_work=POLICY_WORK["orca"])
 

@@ -1,4 +1,4 @@
-"""Observation or distribution? The local observation trained on the square alone against the
+"""Observation or distribution? The "nearest" observation trained on the square alone against the
 same learner trained on the task distribution, on formations neither was selected on.
 
     python benchmarks/generalisation_ablation.py --square RUN_OR_NPZ --distribution RUN_OR_NPZ

@@ -118,8 +118,8 @@ MUTATIONS = [
              [("        loop.obs = next_obs\n", "        loop.obs = loop.obs\n"),
               ("            obs = next_obs\n", "            obs = obs\n")]),
     Mutation("never_updates", "the train loop samples but never updates", T,
-             [("loop.last = agent.update(buf.sample(cfg.batch_size, rng))",
-               "loop.last = {} if buf.sample(cfg.batch_size, rng) else {}"),
+             [("loop.last_losses = agent.update(buf.sample(cfg.batch_size, rng))",
+               "loop.last_losses = {} if buf.sample(cfg.batch_size, rng) else {}"),
               ("last = agent.update(buf.sample(cfg.batch_size, rng))",
                "last = {} if buf.sample(cfg.batch_size, rng) else {}")]),
     # ---- issue 24: the world's breaks (env, rewards, consensus, restarts) ----

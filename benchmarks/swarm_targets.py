@@ -105,7 +105,7 @@ def write_files(folder: Path = SWARM) -> list:
 
 def controllers(general_path):
     """{name: (policy, EnvConfig)}: the learned policy in its checkpoint's world, ORCA by name in
-    that world as it drives it (the acceleration action, the neighbours observation; with a
+    that world as it drives it (the acceleration action, the "all" observation; with a
     moving reference, its feed-forward: formation_np.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
     return {"general": (pol, cfg.env), "orca": ("orca", baseline_world(cfg.env))}

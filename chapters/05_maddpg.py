@@ -219,7 +219,7 @@ learner = MADDPG(env.N, env.obs_dim, env.act_dim, cfg, rng)
 buf = ReplayBuffer(cfg.buffer_size, env.N, env.obs_dim, env.act_dim)
 state = loop.run(learner, env, buf, rng, cfg)
 print(f"{state.transitions} transitions, {state.episodes} episodes, {learner.updates} updates; "
-      f"last losses: {', '.join(f'{k} {v:.3f}' for k, v in state.last.items())}")
+      f"last losses: {', '.join(f'{k} {v:.3f}' for k, v in state.last_losses.items())}")
 
 # %% [markdown]
 # ## A short training run

@@ -124,7 +124,7 @@ from formation_np.scenario import paper_scenario
 
 uni_policy, uni_cfg, _ = load_policy(shipped_checkpoint("unicycle"))
 point_policy, point_cfg, _ = load_policy(shipped_checkpoint("point"))
-width = observation_slices(4, "neighbours", "point")["rel_vel"].stop    # the point model's 16 entries
+width = observation_slices(4, "all", "point")["rel_vel"].stop    # the point model's 16 entries
 on_unicycle = {"trained on the point model": lambda obs: point_policy(obs[..., :width]),
                "trained on the limited unicycle": uni_policy}
 sc = paper_scenario()

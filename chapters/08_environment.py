@@ -110,7 +110,7 @@ print(observation_module.__doc__[observation_module.__doc__.index("Observation o
 
 # %%
 from formation_np.observation import observation_map
-obs_map = observation_map(4, "neighbours")
+obs_map = observation_map(4, "all")
 names = [f"{f}{j}" for f in ("p", "v", "q", "pd", "c") for j in range(4)]
 print("      " + " ".join(f"{n:>3s}" for n in names))
 for k, row in enumerate(obs_map[:9]):
@@ -132,7 +132,7 @@ for name, doc in field_docs(EnvConfig).items():
 # | 2 linearisation input | `EnvConfig.robot`: policy → $a_i$ → $q_i$ → $(v,w) = M(\theta)q_i$ → limits; `a_max`, `w_max` |
 # | 3 $\gamma = 0.001$ | `TrainConfig.gamma` (Table I kept; chapter 09 compares) |
 # | 4 the 0.49 m start | `EnvConfig.collision_rule = "deepening"` |
-# | 5 observations | `EnvConfig.observation = "neighbours"` (or `"paper"`) |
+# | 5 observations | `EnvConfig.observation = "all"` (or `"paper"`) |
 # | 6 the reference | `Scenario.reference` at the origin, `EnvConfig.leaders = (0,)`, `initial_estimate` |
 # | 7 the approximators' density | diagonal Gaussian, `TrainConfig.entropy_weight` |
 # | 8 noise, sizes, τ, replay, updates | `TrainConfig.noise_*`, `hidden`, `tau`, `buffer_size`, `updates_per_step` |

@@ -47,7 +47,7 @@ book.show(orca)
 from formation_np.config import EnvConfig
 from formation_np.observation import observation_slices
 point_cfg = EnvConfig(robot="point", random_headings=False)
-sl = observation_slices(4, "neighbours", "point")
+sl = observation_slices(4, "all", "point")
 for gap in (0.5, 1.2):
     obs = np.zeros((1, 4, 4 + 4 * 3))
     obs[0, 0, sl["rel_pos"]] = [-gap, 0.0, 5.0, 5.0, 5.0, -5.0]     # robot 2 to the left, the others far
@@ -122,7 +122,7 @@ def effort(env, action, q_old, error):          # Eq. (16) plus an effort cost
 
 def pd_only(config, kp=1.0, kd=1.6):            # a_i = kp e_i - kd q_i, in units of a_max
     def policy(obs):                            # obs (B, N, O) -> actions (B, N, 2)
-        sl = observation_slices(obs.shape[1], "neighbours", config.robot)
+        sl = observation_slices(obs.shape[1], "all", config.robot)
         a = kp * obs[..., sl["error"]] - kd * obs[..., sl["q"]]
         return np.clip(a / config.a_max, -1.0, 1.0)
     return policy

@@ -21,7 +21,7 @@
 #
 # | idea | module | why |
 # |---|---|---|
-# | an observation that does not depend on N or on the robots' numbering | `env.py` (`observation="local"`) | a network's input width cannot change with N |
+# | an observation that does not depend on N or on the robots' numbering | `env.py` (`observation="nearest"`) | a network's input width cannot change with N |
 # | one actor for all robots (parameter sharing) | `shared.py` | identical robots can share one policy |
 # | a critic over the robot's neighbourhood, and one shared approximator of a neighbour's policy | `shared.py`, `plain_shared.py` | the joint critic's input grows with N, and N(N-1) approximators with N² |
 # | training over a distribution of tasks | `tasks.py` | a network only generalises over what its data varies |
@@ -80,11 +80,11 @@ from formation_np.observation import observation_slices
 
 three = Scenario(initial_positions=[[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]],
                  offsets=[[0.0, 1.0], [1.5, 1.0], [-1.5, 1.0]], reference_velocity=[0.1, 0.0, 0.0])
-env = FormationEnv(three, EnvConfig(observation="local", robot="point", random_headings=False))
+env = FormationEnv(three, EnvConfig(observation="nearest", robot="point", random_headings=False))
 env.set_state([0], three.initial_positions[None], np.zeros((1, 3)))
 push = np.array([[[0.0, 0.0], [0.0, 0.5], [0.0, -0.5]]])          # robot 2 up, robot 3 down
 o = env.step(push)[0][0, 0]                                         # robot 1's observation after it
-sl = observation_slices(3, "local", "point", 3)
+sl = observation_slices(3, "nearest", "point", 3)
 meaning = {"q": ("m/s", "q_1, own velocity state (robot 1 was not pushed)"),
            "error": ("m", "p^d_1 - p_1, where to go"),
            "ref_vel": ("m/s", "v^d_1, the desired point's velocity (the reference's 0.1 m/s)"),
@@ -111,7 +111,7 @@ perm = np.array([3, 0, 4, 1, 2])
 renumbered = Scenario(initial_positions=five.initial_positions[perm], offsets=five.offsets[perm])
 obs = []
 for sc in (five, renumbered):
-    e = FormationEnv(sc, EnvConfig(observation="local", robot="point", random_headings=False))
+    e = FormationEnv(sc, EnvConfig(observation="nearest", robot="point", random_headings=False))
     e.set_state([0], sc.initial_positions[None], np.zeros((1, 5)))
     obs.append(e.observe()[0])
 print("renumbered observation == permuted rows:", np.allclose(obs[1], obs[0][perm]))
@@ -173,17 +173,17 @@ book.show(plain_shared.update)
 # transitions; the shared learner has one actor, one critic reading $(k + 1)(O + A) + k$ numbers
 # and one approximator, on a minibatch of $256\,N$ robot-rows, so both see the same data per
 # update. Timed at the paper's size
-# (`python -m formation_np.bench --learner shared|maddpg --agents N` prints the full table):
+# (`python -m formation_np.bench --learner shared|per_agent --agents N` prints the full table):
 
 # %%
 from formation_np.bench import time_learner
 from formation_np.shared import critic_width
 
 steps = book.budget(40, 5)
-t = {L: time_learner(L, 4, steps, warmup=5)["update_ms_median"] for L in ("maddpg", "shared")}
-verdict = "slower" if t["shared"] > t["maddpg"] else "faster"
-print(f"N = 4: per-agent learner {t['maddpg']:.1f} ms, shared learner {t['shared']:.1f} ms an update: "
-      f"the shared one is {verdict} here ({t['shared'] / t['maddpg']:.2f}x)")
+t = {L: time_learner(L, 4, steps, warmup=5)["update_ms_median"] for L in ("per_agent", "shared")}
+verdict = "slower" if t["shared"] > t["per_agent"] else "faster"
+print(f"N = 4: per-agent learner {t['per_agent']:.1f} ms, shared learner {t['shared']:.1f} ms an update: "
+      f"the shared one is {verdict} here ({t['shared'] / t['per_agent']:.2f}x)")
 O_joint = FormationEnv(square, preset("horizon").env).obs_dim
 O_local = FormationEnv(square, general_cfg.env).obs_dim
 print(f"a critic row: per-agent {4 * (O_joint + 2)} numbers (N (O + A), O = {O_joint}), "
@@ -396,7 +396,7 @@ print(f"the same from the shell: python -m formation_np.evaluate --policy genera
 #    slot always holds the nearest robot. Answer: `(positions, observations)`, the robots'
 #    positions (T, N, 2) and their observations (T, N, O) in T >= 2 scenes of your world (the
 #    reference not turned).
-#    *Hint:* `EnvConfig(observation="local", k_nearest=1)`; `env.p` and the observations that
+#    *Hint:* `EnvConfig(observation="nearest", k_nearest=1)`; `env.p` and the observations that
 #    `env.step` returns; which entries are the slot's relative position?
 # 2. How well does the shared approximator stand in for the shared policy in (13)? Write
 #    `gap(agent, batch)`: the RMS over a batch of $y_i$ with policy estimation on minus $y_i$

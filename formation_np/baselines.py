@@ -1,6 +1,6 @@
 """Classical controllers on the same world, for comparison with the learned policy.
 
-Both read the same ``neighbours`` observation the learned policy reads (in the frame of the
+Both read the same ``all`` observation the learned policy reads (in the frame of the
 robot's reference estimate) and return the same action (acceleration in units of ``a_max``),
 so they run unchanged on the point and the unicycle model, through the same evaluation.
 
@@ -38,16 +38,16 @@ from formation_np.scenario import Scenario
 
 def baseline_world(env_cfg: EnvConfig) -> EnvConfig:
     """The world of a learned policy's ``env_cfg`` as the baselines drive it: their own
-    interface, the acceleration action and the full "neighbours" observation (robot model,
+    interface, the acceleration action and the full "all" observation (robot model,
     reward, limits, links and noise stay the policy's, so both meet the same world)."""
-    return env_cfg.replace(action="acceleration", observation="neighbours", own_state=True,
+    return env_cfg.replace(action="acceleration", observation="all", own_state=True,
                            velocity_map="linear", prior_gain=0.0)
 
 
 def _split(obs: np.ndarray, robot: str):
     """q (B, N, 2), error (B, N, 2), rel_pos and rel_vel (B, N, N-1, 2), own actual velocity."""
     B, N, _ = obs.shape
-    sl = observation_slices(N, "neighbours", robot)
+    sl = observation_slices(N, "all", robot)
     q, err = obs[..., sl["q"]], obs[..., sl["error"]]
     rel_p = obs[..., sl["rel_pos"]].reshape(B, N, N - 1, 2)
     rel_v = obs[..., sl["rel_vel"]].reshape(B, N, N - 1, 2)
@@ -137,8 +137,8 @@ def pd_potential(config: EnvConfig, kp: float = 1.0, kd: float = 1.6, k_rep: flo
     the desired point's velocity v_d (m/s, estimate frame; see :func:`_feedforward` for the
     forms), giving a = kp e + kd (v_d - q) + repulsion; None: v_d = 0. Returns a policy
     ``obs (B, N, O) -> action (B, N, 2)``."""
-    if config.observation != "neighbours":
-        raise ValueError("the baselines read the 'neighbours' observation")
+    if config.observation != "all":
+        raise ValueError("the baselines read the 'all' observation")
 
     def policy(obs):
         q, err, rel_p, _, _ = _split(obs, config.robot)
@@ -246,8 +246,8 @@ def orca(config: EnvConfig, v_max: float = 1.0, kp: float = 1.0, radius: float =
     (their relative velocity is at most 2 v_max), so 15 m loses nothing; with at most 10 others
     (N <= 11) every robot is a neighbour and the numbers are those of the full set.
     Returns a policy."""
-    if config.observation != "neighbours":
-        raise ValueError("the baselines read the 'neighbours' observation")
+    if config.observation != "all":
+        raise ValueError("the baselines read the 'all' observation")
     if isinstance(max_neighbors, bool) or not isinstance(max_neighbors, (int, np.integer)) \
             or max_neighbors < 1:
         raise ValueError(f"max_neighbors must be an integer >= 1, got {max_neighbors!r}")
@@ -303,7 +303,7 @@ def orca(config: EnvConfig, v_max: float = 1.0, kp: float = 1.0, radius: float =
 
 
 #: name -> controller: ``make(config: EnvConfig) -> policy``, a policy being any function
-#: obs (B, N, O) -> actions (B, N, 2) in [-1, 1] (units of a_max) that reads the "neighbours"
+#: obs (B, N, O) -> actions (B, N, 2) in [-1, 1] (units of a_max) that reads the "all"
 #: observation. The evaluation CLI and the study read this registry: adding a controller is
 #: adding an entry, ``CONTROLLERS["mine"] = make`` (README, chapter 10)
 CONTROLLERS = {"pd_potential": pd_potential, "orca": orca}

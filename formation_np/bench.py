@@ -40,6 +40,7 @@ from formation_np import cli
 from formation_np.config import LEARNERS, EnvConfig, preset
 from formation_np.env import FormationEnv
 from formation_np.evaluate import print_report
+from formation_np.learners import learner_name
 from formation_np.maddpg import MADDPG
 from formation_np.parallel import ParallelMADDPG, ParallelSharedMADDPG
 from formation_np.replay import ReplayBuffer
@@ -356,6 +357,7 @@ def time_learner(learner: str, n_agents: int, steps: int, warmup: int = 30, seed
     one-thread GEMM floor (:data:`FLOOR_PLANS`), ``steps`` of each timed in alternating blocks
     as :func:`time_vs_floor` does. Returns the medians and the sizes."""
     from formation_np import learners
+    learner = learners.learner_name(learner)             # (the old name "maddpg" too)
     spec = learners.get(learner)
     if spec.reference_config is None:
         raise ValueError(f"--learner {learner}: the learner has no reference configuration to time")
@@ -393,7 +395,7 @@ def time_learner(learner: str, n_agents: int, steps: int, warmup: int = 30, seed
 #: learner name -> (n_agents, obs_dim, config, batch) -> (the update's matrix products, flops):
 #: the one-thread GEMM floor a learner's update is measured against
 FLOOR_PLANS = {
-    "maddpg": lambda n, O, cfg, batch: floor_plan(n_agents=n, obs=O, hidden=cfg.hidden[0], batch=batch),
+    "per_agent": lambda n, O, cfg, batch: floor_plan(n_agents=n, obs=O, hidden=cfg.hidden[0], batch=batch),
     "shared": lambda n, O, cfg, batch: shared_floor_plan(obs=O, k=cfg.env.k_nearest,
                                                          hidden=cfg.hidden[0], batch=batch),
 }
@@ -406,7 +408,7 @@ def learner_memory(learner: str, n_agents: int) -> int:
     once); the shared learner's replay of 64 worlds x 60 steps of robot-transitions with their
     neighbourhoods (as train_shared counts it), its minibatch of 256 N robots with their k
     neighbours, and the 64 worlds' steps."""
-    if learner == "maddpg":
+    if learner_name(learner) == "per_agent":
         from formation_np.train import estimate_memory
         cfg = preset("horizon").replace(processes=1, batch_size=256, buffer_size=20_000)
         O = _obs_width(n_agents, cfg.env)
@@ -442,14 +444,14 @@ def main(argv=None) -> int:
     ap.add_argument("--blas-threads", type=cli.blas_threads, default=None, help="BLAS threads (default as in training: 1)")
     ap.add_argument("--phases", action="store_true",
                     help="only the update at the reference size, stage by stage (us, medians; in one process)")
-    ap.add_argument("--learner", default=None, choices=LEARNERS,
+    ap.add_argument("--learner", default=None, choices=LEARNERS, type=learner_name,
                     help="only the update of this learner at --agents robots, and its ratio to "
                          "the GEMM floor")
     ap.add_argument("--processes", type=int, choices=(1, 2), default=None,
                     help="for --learner: 1 (default) or 2, the approximators in a worker process")
     ap.add_argument("--agents", type=cli.int_in(2, 64), default=None,
                     help="N robots (2..64) for --learner (default 4); given alone, it times the "
-                         "maddpg learner's update at N robots")
+                         "per-agent learner's update at N robots")
     args = ap.parse_args(argv)
     if args.phases and (args.learner or args.agents) is not None:
         ap.error("--phases times the reference size; it does not go with --learner or --agents")
@@ -457,9 +459,9 @@ def main(argv=None) -> int:
         ap.error("--processes goes with --learner (the full run times both ways already)")
     from formation_np.runtime import cli_default, get_threads
     cli_default(args.blas_threads)
-    if args.learner is not None or args.agents is not None:      # --agents alone: maddpg's
+    if args.learner is not None or args.agents is not None:      # --agents alone: per_agent's
         n = 4 if args.agents is None else args.agents
-        out = time_learner(args.learner or "maddpg", n, 40 if args.quick else 200,
+        out = time_learner(args.learner or "per_agent", n, 40 if args.quick else 200,
                            processes=args.processes or 1, floor=True)
         print_report({**out, "blas_threads": get_threads()}, args.json)
         return 0

@@ -229,10 +229,10 @@ def shift_starts(starts: np.ndarray, headings: np.ndarray, shift):
 
 
 def with_noise(policy, n_agents: int, robot: str, rng: np.random.Generator, sense: float = 0.0,
-               act: float = 0.0, observation: str = "neighbours", k_nearest: int = 3,
+               act: float = 0.0, observation: str = "all", k_nearest: int = 3,
                own_state: bool = True):
     """Wrap a policy with Gaussian sensing noise of std ``sense`` (m) on every observed position
-    (the error to the target and the relative positions; of the "local" observation only the
+    (the error to the target and the relative positions; of the "nearest" observation only the
     slots that hold a robot: a padded slot stays zero, as :class:`formation_np.tasks.TaskWorld`
     trains it) and actuation noise of std ``act`` (in units of the action's full scale) on its
     output, clipped to [-1, 1]."""

@@ -12,11 +12,11 @@ from dataclasses import dataclass, fields, replace
 # registries (name -> implementation) that grow when a user adds a reward, a robot model or a
 # learner (formation_np.learners: each learner checks the settings it reads)
 from formation_np import learners
+from formation_np.observation import OBSERVATIONS, observation_name
 from formation_np.rewards import REWARDS
 from formation_np.robots import ROBOTS
 
 COLLISION_RULES = ("deepening", "literal", "radius")
-OBSERVATIONS = ("paper", "neighbours", "local")
 #: the learners registered when this module was imported (formation_np.learners.names())
 LEARNERS = learners.names()
 ACTIONS = ("acceleration", "velocity")
@@ -123,16 +123,17 @@ class EnvConfig:
     3M; stopped at 4M, figures/general.md)."""
     precision_radius: float = 0.05
     """sigma of the precision bump, m."""
-    observation: str = "neighbours"
+    observation: str = "all"
     """What robot i observes (open decision 5), always in the frame of its reference estimate, so a policy
     works for a shifted or rotated formation. "paper": own state and the error to the own desired
-    position; "neighbours": plus relative positions and velocities of the other robots (see the
-    table in ``formation_np.observation``); "local": the same for any number of robots and any numbering
+    position; "all": plus relative positions and velocities of the other robots (see the
+    table in ``formation_np.observation``); "nearest": the same for any number of robots and any numbering
     (issue: one controller for any formation): own state, own error, the desired point's velocity
     and the ``k_nearest`` other robots in order of distance, padded and masked (the second table
-    in ``formation_np.env``)."""
+    in ``formation_np.observation``). The old names "neighbours" (for "all") and "local" (for
+    "nearest") are accepted and stored under the new ones."""
     own_state: bool = True
-    """"local" observation only: whether robot i observes its own motion, its velocity state
+    """"nearest" observation only: whether robot i observes its own motion, its velocity state
     q_i and the robot model's entries (the unicycle's actual velocity and heading). With the
     velocity set-point action the off-axle point goes where it is told within a step, so the
     own motion is not needed to steer, and fed back it kept the shipped `general` policy from
@@ -141,11 +142,11 @@ class EnvConfig:
     general preset faster in three seeds of three, and one seed's checkpoint comes to rest, the
     other two do not (the neighbours' relative velocities v_j - v_i still carry the own motion)."""
     neighbour_velocity: str = "relative"
-    """"local" observation only: the neighbours' velocities as v_j - v_i ("relative") or as v_j
+    """"nearest" observation only: the neighbours' velocities as v_j - v_i ("relative") or as v_j
     ("absolute", in the frame of the robot's estimate). The relative ones carry the robot's own
     motion too; with ``own_state=False``, "absolute" leaves it out of the observation entirely."""
     k_nearest: int = 3
-    """k of the "local" observation: how many of the nearest other robots a robot sees (and the
+    """k of the "nearest" observation: how many of the nearest other robots a robot sees (and the
     shared learner's critic reads, formation_np.shared). Three sees every neighbour that can
     close in within one step in a formation of eight (measured: more costs update time, see
     ``figures/general.md``); with fewer than k others the empty slots are zeros, masked 0."""
@@ -188,15 +189,18 @@ class EnvConfig:
 
     def __post_init__(self):
         _check_types(self)
+        # the observations' names before issue 29 ("neighbours", "local"), as an old
+        # checkpoint's configuration or --set gives them, under their names now
+        object.__setattr__(self, "observation", observation_name(self.observation))
         _choice("robot", self.robot, tuple(ROBOTS))
         _choice("collision_rule", self.collision_rule, COLLISION_RULES)
         _choice("observation", self.observation, OBSERVATIONS)
         _choice("neighbour_velocity", self.neighbour_velocity, ("relative", "absolute"))
-        if self.neighbour_velocity != "relative" and self.observation != "local":
-            raise ValueError("neighbour_velocity is an option of the 'local' observation, got "
+        if self.neighbour_velocity != "relative" and self.observation != "nearest":
+            raise ValueError("neighbour_velocity is an option of the 'nearest' observation, got "
                              f"observation={self.observation!r}")
-        if not self.own_state and self.observation != "local":
-            raise ValueError(f"own_state=False is an option of the 'local' observation, got "
+        if not self.own_state and self.observation != "nearest":
+            raise ValueError(f"own_state=False is an option of the 'nearest' observation, got "
                              f"observation={self.observation!r}")
         if int(self.k_nearest) != self.k_nearest or not 1 <= self.k_nearest <= 16:
             raise ValueError(f"k_nearest must be an integer in [1, 16], got {self.k_nearest!r}")
@@ -271,7 +275,7 @@ ENV_RANGES = {
     "link_seed": (0, 2 ** 63 - 1),
     "random_start_prob": (0.0, 1.0), "close_pair_prob": (0.0, 1.0),
     "link_dropout": (0.0, 1.0),                 # (and < 1: checked above)
-    "k_nearest": (1, 16),                       # neighbour slots of the "local" observation
+    "k_nearest": (1, 16),                       # neighbour slots of the "nearest" observation
 }
 TRAIN_RANGES = {
     "actor_lr": (1e-9, 1.0), "critic_lr": (1e-9, 1.0), "approx_lr": (1e-9, 1.0),
@@ -488,6 +492,17 @@ class TrainConfig:
 
     Values the paper does not give (``chapters/paper.md``, open decision 8) follow the MADDPG defaults unless measured
     otherwise; every difference of a tuned preset from ``paper`` is said in ``PRESETS`` below.
+
+    **What the budgets count.** ``total_transitions``, ``warmup``, ``noise_decay``,
+    ``eval_every``, ``buffer_size`` and ``batch_size`` count the *rows* of the learner's replay,
+    and the two built-in learners' rows differ: a row of the per-agent learner
+    (``learner="per_agent"``) is a *joint transition*, one environment's step with all its N
+    robots (a vector step adds ``n_envs`` of them); a row of the shared learner
+    (``learner="shared"``) is a *robot-transition*, one robot's step (a vector step adds the
+    robots of all ``n_envs`` environments). The same number is thus N times more experience for
+    the per-agent learner; the world's ``rows_per_step`` says how many rows a vector step adds and
+    the learner's ``LearnerSpec.unit`` names them (``formation_np.learners``). The field names
+    say "transitions" for both, as the presets, ``--set`` and every checkpoint's configuration do.
     """
 
     env: EnvConfig = EnvConfig()
@@ -503,25 +518,30 @@ class TrainConfig:
     approx_lr: float = 1e-3
     """Adam step size of the policy approximators of Eq. (12) (not in the paper)."""
     batch_size: int = 256
-    """Minibatch S of one update, shared by all agents (Table I: 130)."""
+    """Minibatch S of one update, shared by all agents (Table I: 130), in rows (joint
+    transitions; robot-transitions for the shared learner)."""
     hidden: tuple = (64, 64)
     """Hidden widths of every actor, critic and approximator (MADDPG default: two of 64 ReLU)."""
     tau: float = 0.01
     """Soft target update rate, theta' <- tau theta + (1 - tau) theta' (MADDPG default)."""
     buffer_size: int = 1_000_000
-    """Replay capacity in joint transitions (MADDPG default 10^6)."""
+    """Replay capacity in rows: joint transitions, or robot-transitions for the shared learner
+    (see "What the budgets count" above; MADDPG default 10^6)."""
     n_envs: int = 32
-    """Environments stepped at once; each vector step adds n_envs transitions."""
+    """Environments stepped at once; each vector step adds n_envs joint transitions (the shared
+    learner: the robots of the n_envs environments, in robot-transitions)."""
     updates_per_step: int = 2
     """Gradient updates of all agents after each vector step."""
     warmup: int = 5000
-    """Transitions of uniformly random actions before learning starts."""
+    """Rows (transitions; robot-transitions for the shared learner) of uniformly random actions
+    before learning starts."""
     noise_start: float = 0.5
     """Std of the Gaussian exploration noise N_t on the tanh action at the first transition."""
     noise_end: float = 0.05
     """... and after ``noise_decay`` transitions (linear in between)."""
     noise_decay: int = 300_000
-    """Transitions over which the exploration noise decays."""
+    """Rows (transitions; robot-transitions for the shared learner) over which the exploration
+    noise decays."""
     reward_scale: float = 0.1
     """Rewards are multiplied by this before they enter the critic targets (keeps Q near 1)."""
     grad_clip: float = 0.5
@@ -543,9 +563,10 @@ class TrainConfig:
     """A colliding robot's target is r / (1 - gamma), as if it stayed in collision for ever
     (equals r at gamma = 0.001); False: the plain terminal target y = r."""
     total_transitions: int = 400_000
-    """Training budget in environment transitions (joint, all agents at once)."""
+    """Training budget in rows: joint environment transitions (all agents at once) for the
+    per-agent learner, robot-transitions for the shared one (see "What the budgets count")."""
     eval_every: int = 10_000
-    """Transitions between deterministic evaluations (paper start + fixed random starts); the
+    """Rows (as ``total_transitions``) between deterministic evaluations (paper start + fixed random starts); the
     best evaluation's weights are kept, since checkpoints swing between evaluations."""
     eval_random_starts: int = 50
     """Random starts in each periodic evaluation (besides the paper's); 20 proved too few to
@@ -562,14 +583,16 @@ class TrainConfig:
     ``total_transitions`` (1.0: constant, as every per-agent preset; the schedule is
     ``ActorCritic.set_progress``, driven by formation_np.loop). Only the shared learner reads
     it, whose checkpoints swing with constant rates (figures/general.md); with
-    ``learner="maddpg"`` any other value is refused, not ignored."""
-    learner: str = "maddpg"
-    """A name of the learner registry (formation_np.learners). "maddpg": the paper's learner, one actor, critic and N - 1 approximators per robot
+    ``learner="per_agent"`` any other value is refused, not ignored."""
+    learner: str = "per_agent"
+    """A name of the learner registry (formation_np.learners); both built-in ones are MADDPG with
+    policy estimation. "per_agent" (called "maddpg" before issue 29; the old name is accepted
+    and stored as "per_agent"): the paper's learner, one actor, critic and N - 1 approximators per robot
     (formation_np.maddpg), for one formation of fixed N; "shared": one actor, one neighbourhood
     critic and one approximator for all robots (formation_np.shared), trained over the task
-    distribution ``tasks`` with the "local" observation, for any formation and any N."""
+    distribution ``tasks`` with the "nearest" observation, for any formation and any N."""
     tasks: TaskConfig = TaskConfig()
-    """The task distribution of the shared learner (unused by "maddpg")."""
+    """The task distribution of the shared learner (unused by "per_agent")."""
     processes: int = 2
     """1: the whole update in this process; 2: the approximators' update, Eq. (12), and their
     targets' means of Eq. (13) in a worker process on a second core, beside the critics' and
@@ -578,6 +601,8 @@ class TrainConfig:
 
     def __post_init__(self):
         _check_types(self)
+        # the learner's name before issue 29 ("maddpg"), as an old checkpoint or --set gives it
+        object.__setattr__(self, "learner", learners.learner_name(self.learner))
         for name in ("actor_lr", "critic_lr", "approx_lr", "reward_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -649,7 +674,7 @@ PRESETS = {
                                          reward="progress", error_weight=0.5, accel_weight=0.5,
                                          collision_ends_episode=False, close_pair_prob=0.25)),
     # one controller for any formation (formation_np.shared, formation_np.tasks): the horizon
-    # preset's world with the "local" observation and the literal collision rule, one shared
+    # preset's world with the "nearest" observation and the literal collision rule, one shared
     # learner, trained over random formations of 3-8 robots, hard starts, moving references and
     # noise in a quarter of the episodes; every choice an A/B of figures/general.md
     "general": TrainConfig(gamma=0.9, total_transitions=6_000_000, learner="shared", processes=1,
@@ -659,7 +684,7 @@ PRESETS = {
                            env=EnvConfig(robot="unicycle", a_max=3.0, action="velocity",
                                          reward="progress", error_weight=0.5, accel_weight=0.5,
                                          collision_ends_episode=False, close_pair_prob=0.25,
-                                         collision_rule="literal", observation="local",
+                                         collision_rule="literal", observation="nearest",
                                          random_start_prob=1.0)),
     # seconds, for tests and the chapters' smoke mode
     "smoke": TrainConfig(total_transitions=2_000, warmup=500, n_envs=8, batch_size=32,

@@ -110,7 +110,7 @@ class FormationEnv:
         self.p = np.zeros((B, N, 2))       # off-axle points (point model: the robots), m
         self.q = np.zeros((B, N, 2))       # velocity state of Eq. (1), m/s
         self.vel = np.zeros((B, N, 2))     # actual velocity of p over the last step, m/s
-        self.r = np.zeros((B, N, 2))       # unicycle axle centres, m
+        self.axle = np.zeros((B, N, 2))    # unicycle axle centres, m (``r`` before issue 29)
         self.theta = np.zeros((B, N))      # headings, rad
         self.est = np.zeros((B, N, 3))     # reference estimates s^r_i
         self.ref = np.zeros((B, 3))        # the reference s^r itself
@@ -124,7 +124,7 @@ class FormationEnv:
         self.link_dropout = np.full(B, float(self.config.link_dropout))
         self.switch_every = np.full(B, int(self.config.switch_every))
         k = self.config.k_nearest
-        self.neighbours = np.zeros((B, N, k), dtype=int)  # the k nearest of "local", nearest first
+        self.neighbours = np.zeros((B, N, k), dtype=int)  # the k nearest of "nearest", nearest first
         self.neighbour_mask = np.zeros((B, N, k))         # 1 where a slot holds a robot
         self.t = np.zeros(B, dtype=int)    # steps taken in the current episode
         self.link_rng = np.random.default_rng(self.config.link_seed)
@@ -253,7 +253,7 @@ class FormationEnv:
         self.p[idx] = p
         self.theta[idx] = theta
         heading = heading_vector(theta)
-        self.r[idx] = p - d * heading
+        self.axle[idx] = p - d * heading
         self.q[idx] = 0.0
         self.vel[idx] = 0.0
         self.t[idx] = 0
@@ -329,8 +329,8 @@ class FormationEnv:
             accel = rotate(cfg.a_max * action, None, self._frame)
         q_old = self.q
         # the robot model (formation_np.robots): point, unicycle, or one registered there
-        self.p, self.q, self.vel, self.r, self.theta, heading = ROBOTS[cfg.robot].step(
-            self.p, self.q, self.r, self.theta, accel, cfg, sc.v_max)
+        self.p, self.q, self.vel, self.axle, self.theta, heading = ROBOTS[cfg.robot].step(
+            self.p, self.q, self.axle, self.theta, accel, cfg, sc.v_max)
         if heading is not None:
             self._heading = heading
         # estimates mix with the reference of this step, then both advance by dt v^r together
@@ -411,14 +411,25 @@ class FormationEnv:
 
     # ---- the resumable state --------------------------------------------------------------
     #: every array that changes while the environments run, one row per environment (the
-    #: cos/sin caches, the last observation and the link generator are kept by state() too)
+    #: cos/sin caches, the last observation and the link generator are kept by state() too);
+    #: "r" is the axle centres' entry (:attr:`axle`), under the name older checkpoints use
     STATE_FIELDS = ("p", "q", "vel", "r", "theta", "est", "ref", "p_des", "t", "prev_nearest",
                     "prev_err")
-    #: each environment's task (set_task) and the neighbours of the "local" observation: kept
+    #: each environment's task (set_task) and the neighbours of the "nearest" observation: kept
     #: by state() too, but optional in load_state(): files from before per-environment tasks lack
     #: them, and those environments keep the tasks they were built with (the scenario's)
     TASK_FIELDS = ("offsets", "reference0", "ref_velocity", "own_estimates", "link_dropout",
                    "switch_every", "neighbours", "neighbour_mask")
+
+    @property
+    def r(self) -> np.ndarray:
+        """The axle centres (B, N, 2), m: :attr:`axle` under its name before issue 29 (and the
+        name of its entry in :meth:`state`)."""
+        return self.axle
+
+    @r.setter
+    def r(self, value) -> None:
+        self.axle = value
 
     def state(self) -> dict:
         """Everything that changes while the environments run, for an exact resume: copies of

@@ -611,8 +611,8 @@ def main(argv=None) -> int:
         episodes = (len(FAMILIES) * per_family if args.scenario == "hard"
                     else args.episodes or (1 if args.scenario == "paper" else 100))
         # the world the rollouts run in observes this many numbers a robot (a baseline: the
-        # "neighbours" observation, set below)
-        width = observation_width(scenario.n_agents, env_cfg.observation if learned else "neighbours",
+        # "all" observation, set below)
+        width = observation_width(scenario.n_agents, env_cfg.observation if learned else "all",
                                   args.robot, env_cfg.k_nearest)
         cli.check_rollout_budget(episodes, steps, scenario.n_agents,
                                  what="--episodes x --steps" + (" (x 6 families of --scenario hard)"

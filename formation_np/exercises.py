@@ -468,11 +468,11 @@ def local_slot_of_robot_1(positions: np.ndarray) -> tuple:
     from formation_np.scenario import Scenario
     n = len(positions)
     spread = np.stack([np.arange(n) * 1.0, np.zeros(n)], 1)              # any valid task of N robots
-    cfg = EnvConfig(observation="local", robot="point", k_nearest=1, random_headings=False)
+    cfg = EnvConfig(observation="nearest", robot="point", k_nearest=1, random_headings=False)
     env = FormationEnv(Scenario(initial_positions=spread, offsets=spread), cfg)
     env.set_state([0], np.asarray(positions, float)[None], np.zeros((1, n)))
     o = env.observe()[0, 0]
-    return int(env.neighbours[0, 0, 0]), o[observation_slices(n, "local", "point", 1)["rel_pos"]]
+    return int(env.neighbours[0, 0, 0]), o[observation_slices(n, "nearest", "point", 1)["rel_pos"]]
 
 
 @_exercise("12.1")
@@ -538,7 +538,7 @@ def estimation_gap(agent, batch) -> float:
 
 def random_step_replay(world, steps: int, rng: np.random.Generator, capacity: int = 20_000):
     """A float64 :class:`formation_np.replay.NeighbourhoodReplay` (k = 3) filled by ``steps``
-    steps of uniformly random actions in ``world`` (a FormationEnv with the local observation),
+    steps of uniformly random actions in ``world`` (a FormationEnv with the "nearest" observation),
     ended worlds restarted: the data of exercise 12.2."""
     from formation_np.replay import NeighbourhoodReplay
     B, N = world.p.shape[:2]
@@ -568,7 +568,7 @@ def _shared_learners_and_batch():
     from formation_np.scenario import Scenario
     from formation_np.shared import SharedMADDPG
     rng = np.random.default_rng(12)
-    world = FormationEnv(Scenario(), EnvConfig(observation="local"), 8)
+    world = FormationEnv(Scenario(), EnvConfig(observation="nearest"), 8)
     buf = random_step_replay(world, 30, rng)
     cfg = preset("general").replace(dtype="float64", hidden=(32, 32))
     trained = SharedMADDPG(world.obs_dim, 2, 3, cfg, np.random.default_rng(0))
@@ -634,7 +634,7 @@ def _c12_3(answer):
     if power > 1.6:
         return False, (f"{grows}: faster than the shared update grows at a fixed work per robot (256 "
                        "robot-rows each, one actor, one critic, one approximator): is it the per-agent "
-                       "learner ('maddpg', N critics of N (O + A) inputs and N (N - 1) approximators)?")
+                       "learner ('per_agent', N critics of N (O + A) inputs and N (N - 1) approximators)?")
     if power < 0.5:
         return False, (f"{grows}: hardly at all, as with a minibatch of fixed size; at a fixed work per robot "
                        "(time_learner's 256 N robot-rows) the rows grow with N")

@@ -1,10 +1,12 @@
 """The learner contract and the registry of learners: what the training loop, the harness, the
 checkpoints and the evaluation ask of a learner, and where they find it by name.
 
-``TrainConfig.learner`` names an entry of :data:`REGISTRY`. Two ship with the package:
-``"maddpg"`` (the paper's per-agent learner, :mod:`formation_np.maddpg`, its training parts in
-:mod:`formation_np.train_maddpg`) and ``"shared"`` (one learner for every robot,
-:mod:`formation_np.shared`, its parts in :mod:`formation_np.train_shared`). A new learner is
+``TrainConfig.learner`` names an entry of :data:`REGISTRY`. Two ship with the package, both
+MADDPG with policy estimation: ``"per_agent"`` (the paper's learner, networks of its own for
+every robot, :mod:`formation_np.maddpg`, its training parts in :mod:`formation_np.train_maddpg`;
+named ``"maddpg"`` before issue 29, a name still accepted: :data:`OLD_NAMES`) and ``"shared"``
+(one set of networks for every robot, :mod:`formation_np.shared`, its parts in
+:mod:`formation_np.train_shared`). A new learner is
 one :class:`LearnerSpec` and one call, from anywhere (no file of the package changes)::
 
     from formation_np import learners
@@ -177,6 +179,14 @@ class _Entry:
 #: them (as Gymnasium's registry names its environments): the configuration, which checks a
 #: learner's settings at construction, sits below the modules that train it.
 REGISTRY: dict[str, _Entry] = {}
+#: a learner's name before issue 29 -> its name now (old checkpoints and --set still use it)
+OLD_NAMES = {"maddpg": "per_agent"}
+
+
+def learner_name(name: str) -> str:
+    """The learner ``name`` under its name now (an old name of :data:`OLD_NAMES` replaced, any
+    other returned as it is)."""
+    return OLD_NAMES.get(name, name) if isinstance(name, str) else name
 
 
 def register(name: str, spec, check_config: Callable | None = None) -> None:
@@ -197,6 +207,7 @@ def names() -> tuple:
 
 
 def _entry(name: str) -> _Entry:
+    name = learner_name(name)
     if name not in REGISTRY:
         raise ValueError(f"learner must be one of {names()}, got {name!r}")
     return REGISTRY[name]
@@ -219,7 +230,7 @@ def get(name: str) -> LearnerSpec:
 
 
 # ---- the built-in learners' settings ------------------------------------------------------------
-def _check_maddpg(cfg) -> None:
+def _check_per_agent(cfg) -> None:
     if cfg.lr_end != 1.0:
         raise ValueError(f"lr_end={cfg.lr_end} is read only by the shared learner (learner="
                          f"'shared'); the per-agent learner {cfg.learner!r} keeps its rates "
@@ -227,8 +238,8 @@ def _check_maddpg(cfg) -> None:
 
 
 def _check_shared(cfg) -> None:
-    if cfg.env.observation != "local":
-        raise ValueError('learner "shared" needs env.observation = "local" (the same '
+    if cfg.env.observation != "nearest":
+        raise ValueError('learner "shared" needs env.observation = "nearest" (the same '
                          'width for every N), got ' + repr(cfg.env.observation))
     if cfg.critic_input != "joint":
         raise ValueError('learner "shared" has one neighbourhood critic: needs '
@@ -239,5 +250,5 @@ def _check_shared(cfg) -> None:
                          f"eval_random_starts >= 1, got {cfg.eval_random_starts}")
 
 
-register("maddpg", "formation_np.train_maddpg:SPEC", _check_maddpg)
+register("per_agent", "formation_np.train_maddpg:SPEC", _check_per_agent)
 register("shared", "formation_np.train_shared:SPEC", _check_shared)

@@ -43,12 +43,22 @@ class LoopState:
     episodes: int = 0
     next_eval: int = 0
     recent: list = field(default_factory=list)    # (reward, collided) of the last RECENT episodes
-    last: dict = field(default_factory=dict)      # the last update's losses
+    last_losses: dict = field(default_factory=dict)   # the last update's losses (name -> float)
     ep_col: np.ndarray | None = None    # (B,) bool: a robot of the running episode has collided
 
     def __post_init__(self):
         if self.ep_col is None:
             self.ep_col = np.zeros(len(self.ep_ret), bool)
+
+    @property
+    def last(self) -> dict:
+        """:attr:`last_losses` under its name before issue 29 (a resumable checkpoint's meta
+        key "last" keeps it)."""
+        return self.last_losses
+
+    @last.setter
+    def last(self, value: dict) -> None:
+        self.last_losses = value
 
     @classmethod
     def start(cls, env, rng: np.random.Generator) -> "LoopState":
@@ -90,7 +100,7 @@ def vector_step(agent, env, buf, rng: np.random.Generator, cfg, loop: LoopState)
     if held >= max(cfg.warmup, cfg.batch_size):
         agent.set_progress(loop.transitions / cfg.total_transitions)     # its schedules
         for _ in range(cfg.updates_per_step):
-            loop.last = agent.update(buf.sample(cfg.batch_size, rng))
+            loop.last_losses = agent.update(buf.sample(cfg.batch_size, rng))
     return finished
 
 

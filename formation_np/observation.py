@@ -1,6 +1,11 @@
 """What every robot observes: the layout of its observation and how it is computed from the world.
 
-Observation of robot i (``observation="neighbours"``), every vector rotated into the frame of
+Three observations (``EnvConfig.observation``): "paper" (the robot alone), "all" (every other
+robot, in index order) and "nearest" (the k nearest others, for any N). Their names before
+issue 29, "neighbours" for "all" and "local" for "nearest", are still accepted
+(:data:`OLD_NAMES`: old checkpoints' configurations and ``--set`` use them).
+
+Observation of robot i (``observation="all"``), every vector rotated into the frame of
 robot i's reference estimate (angle theta_ci), so the policy is blind to where the formation
 stands and how it is turned. Others j are taken in index order, j != i:
 
@@ -17,7 +22,7 @@ slice                      units      meaning
 ``observation="paper"`` (o_i = s_i; ``chapters/paper.md``, open decision 5): p_i - c_i (m),
 q_i (m/s), p^d_i - p_i (m), then the robot model's own entries; robot i sees no other robot.
 
-``observation="local"``: the same width for any N and blind to the robots' numbering (one
+``observation="nearest"``: the same width for any N and blind to the robots' numbering (one
 policy for every formation, :mod:`formation_np.shared`). The others are the k = ``k_nearest``
 nearest robots, sorted by distance (nearest first; equal distances in index order); with fewer
 than k others the empty slots are zeros with mask 0 (and ``neighbours`` points them at robot 0,
@@ -76,29 +81,41 @@ import numpy as np
 from formation_np.consensus import rotate
 from formation_np.robots import ROBOTS
 
+#: the observations, ``EnvConfig.observation``: the robot alone, all other robots, the k nearest
+OBSERVATIONS = ("paper", "all", "nearest")
+#: an observation's name before issue 29 -> its name now (still accepted everywhere)
+OLD_NAMES = {"neighbours": "all", "local": "nearest"}
 
-def observation_slices(n_agents: int, observation: str = "neighbours", robot: str = "unicycle",
+
+def observation_name(name: str) -> str:
+    """The observation ``name`` under its name now (an old name of :data:`OLD_NAMES` is
+    replaced, any other returned as it is)."""
+    return OLD_NAMES.get(name, name) if isinstance(name, str) else name
+
+
+def observation_slices(n_agents: int, observation: str = "all", robot: str = "unicycle",
                        k_nearest: int = 3, own_state: bool = True) -> dict:
     """Name -> slice of one robot's observation (the tables in the module docstring).
 
-    Names: "q", "error", and for "neighbours" "rel_pos", "rel_vel"; for "paper" "pos";
-    for "local" "ref_vel", "rel_pos", "rel_vel" (of the ``k_nearest`` nearest) and "mask";
+    Names: "q", "error", and for "all" "rel_pos", "rel_vel"; for "paper" "pos";
+    for "nearest" "ref_vel", "rel_pos", "rel_vel" (of the ``k_nearest`` nearest) and "mask";
     then the robot model's own entries (``ROBOTS[robot].observation``; the unicycle's "vel",
     own actual velocity, and "heading", cos and sin).
-    ``own_state=False`` ("local" only, ``EnvConfig.own_state``) leaves out the robot's own
+    ``own_state=False`` ("nearest" only, ``EnvConfig.own_state``) leaves out the robot's own
     motion: "q" and the robot model's entries."""
     k = 2 * (n_agents - 1)
-    if observation == "neighbours":
+    observation = observation_name(observation)
+    if observation == "all":
         names = [("q", 2), ("error", 2), ("rel_pos", k), ("rel_vel", k)]
-    elif observation == "local":
+    elif observation == "nearest":
         names = [("q", 2), ("error", 2), ("ref_vel", 2), ("rel_pos", 2 * k_nearest),
                  ("rel_vel", 2 * k_nearest), ("mask", k_nearest)]
     else:
         names = [("pos", 2), ("q", 2), ("error", 2)]
     own = [(e.name, e.width) for e in ROBOTS[robot].observation]  # formation_np.robots
     if not own_state:
-        if observation != "local":
-            raise ValueError(f"own_state=False is an option of the 'local' observation, got {observation!r}")
+        if observation != "nearest":
+            raise ValueError(f"own_state=False is an option of the 'nearest' observation, got {observation!r}")
         names, own = [(n, w) for n, w in names if n != "q"], []
     out, off = {}, 0
     for name, width in names + own:
@@ -110,10 +127,10 @@ def observation_slices(n_agents: int, observation: str = "neighbours", robot: st
     return out
 
 
-def observation_width(n_agents: int, observation: str = "neighbours", robot: str = "unicycle",
+def observation_width(n_agents: int, observation: str = "all", robot: str = "unicycle",
                       k_nearest: int = 3) -> int:
     """O, the length of one robot's observation (:func:`observation_slices`), without building
-    a world (whose "neighbours" observation map alone is O(N^2) numbers)."""
+    a world (whose "all" observation map alone is O(N^2) numbers)."""
     return max(s.stop for s in observation_slices(n_agents, observation, robot, k_nearest).values())
 
 
@@ -126,8 +143,8 @@ def pair_distances(p: np.ndarray) -> np.ndarray:
     return np.sqrt(dx * dx + dy * dy) + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
 
 
-def observation_terms(n_agents: int, observation: str = "neighbours"):
-    """The linear part of the "neighbours" and "paper" observations (the module docstring's
+def observation_terms(n_agents: int, observation: str = "all"):
+    """The linear part of the "all" and "paper" observations (the module docstring's
     tables without the rotation and without the robot model's own entries), as the two states
     each entry subtracts.
 
@@ -138,11 +155,11 @@ def observation_terms(n_agents: int, observation: str = "neighbours"):
     planar entries a robot. O(N^2) numbers, where the dense map (:func:`observation_map`) has
     O(N^3).
     """
-    N = n_agents
+    N, observation = n_agents, observation_name(observation)
     P_, V, Q, D, C = (f * N for f in range(5))        # the first row of each state in S
     Z = 5 * N                                          # the zero row
     i = np.arange(N)[:, None]                          # (N, 1): robot i's rows
-    if observation == "neighbours":
+    if observation == "all":
         k = np.arange(N - 1)[None]
         others = k + (k >= i)                          # (N, N - 1): the others j != i, in index order
         terms = [(Q + i, Z), (D + i, P_ + i), (P_ + others, P_ + i), (V + others, V + i)]
@@ -152,7 +169,7 @@ def observation_terms(n_agents: int, observation: str = "neighbours"):
     return tuple(np.concatenate([pm[s] for pm in pairs], axis=1).reshape(-1) for s in (0, 1))
 
 
-def observation_map(n_agents: int, observation: str = "neighbours") -> np.ndarray:
+def observation_map(n_agents: int, observation: str = "all") -> np.ndarray:
     """:func:`observation_terms` as a dense matrix L, (N P, 5 N): e_ik = sum_{f, j} L[i P + k,
     f N + j] s_fj, +1 on the state an entry adds and -1 on the one it subtracts. For reading
     (chapter 08 prints it) and small N only: it holds 10 N^3 numbers (2.7 GB at N = 256);
@@ -181,7 +198,7 @@ class Observation:
         self.width = max(s.stop for s in self.slices.values())
         self.entries = [e for e in ROBOTS[config.robot].observation if e.name in self.slices]
         self.terms = (observation_terms(n_agents, config.observation)
-                      if config.observation != "local" else None)
+                      if config.observation != "nearest" else None)
 
     def __call__(self, world, idx) -> np.ndarray:
         obs = self.local(world, idx) if self.terms is None else self.linear(world, idx)
@@ -191,7 +208,7 @@ class Observation:
         return obs
 
     def linear(self, world, idx) -> np.ndarray:
-        """The "neighbours" or "paper" observation (B', N, O) of environments ``idx`` without
+        """The "all" or "paper" observation (B', N, O) of environments ``idx`` without
         the robot model's entries (left unset). The planar entries are differences of the
         stacked states, picked by :func:`observation_terms` (the product with
         :func:`observation_map`, without its zeros: the same numbers, in O(N^2) memory), for x
@@ -220,7 +237,7 @@ class Observation:
         return S.take(plus, axis=1) - S.take(minus, axis=1)
 
     def local(self, world, idx) -> np.ndarray:
-        """The "local" observation (second table of the module docstring) of environments
+        """The "nearest" observation (second table of the module docstring) of environments
         ``idx`` without the robot model's entries (left zero); also sets ``world.neighbours``
         and ``world.neighbour_mask`` of those rows (the order the shared critic reads,
         formation_np.shared)."""

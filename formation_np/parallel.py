@@ -181,7 +181,7 @@ def _learner_spec(agent) -> dict:
     """The start message's description of the learner: which one, and its sizes."""
     if isinstance(agent, SharedMADDPG):
         return {"learner": "shared", "obs_dim": agent.O, "act_dim": agent.A, "k": agent.k}
-    return {"learner": "maddpg", "n_agents": agent.N, "obs_dim": agent.O, "act_dim": agent.A}
+    return {"learner": "per_agent", "n_agents": agent.N, "obs_dim": agent.O, "act_dim": agent.A}
 
 
 def _learner_from_spec(spec: dict, cfg: TrainConfig):
@@ -190,7 +190,7 @@ def _learner_from_spec(spec: dict, cfg: TrainConfig):
     rng = np.random.default_rng(0)
     if spec["learner"] == "shared":
         return SharedMADDPG(spec["obs_dim"], spec["act_dim"], spec["k"], cfg, rng)
-    if spec["learner"] == "maddpg":
+    if spec["learner"] == "per_agent":
         return MADDPG(spec["n_agents"], spec["obs_dim"], spec["act_dim"], cfg, rng)
     raise ValueError(f"unknown learner {spec['learner']!r}")
 

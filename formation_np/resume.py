@@ -126,7 +126,7 @@ def save_state(path: Path, spec: LearnerSpec, agent, cfg: TrainConfig, env: Worl
         "transitions": loop.transitions, "episodes": loop.episodes, "seed": seed,
         "next_eval": loop.next_eval, "rng_state": rng.bit_generator.state,
         "env_generators": gens, "best": res.best, "first_success": res.first_success,
-        "last": loop.last, "n_envs": env.B, "replay_saved": bool(with_replay),
+        "last": loop.last_losses, "n_envs": env.B, "replay_saved": bool(with_replay),
         "replay_ptr": rep["ptr"], "replay_size": len(buf)})
     # uncompressed: trained floats barely compress (70 MB -> 64 MB for 100k unicycle transitions)
     # and deflating them took 5.2 s against 0.34 s
@@ -184,7 +184,7 @@ def load_state(path: Path, spec: LearnerSpec, cfg: TrainConfig, agent, env: Worl
         if "loop.ep_col" in arrays:          # (older files: the running episodes' collisions unknown)
             loop.ep_col = np.array(arrays["loop.ep_col"], bool)
         loop.recent = [tuple(r) for r in arrays["loop.recent"].tolist()]
-        loop.last = meta.get("last") or {}
+        loop.last_losses = meta.get("last") or {}
     else:
         loop.obs = env.reset(rng)
     if meta.get("replay_saved") and "replay.rows" in arrays:

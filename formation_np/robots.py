@@ -9,10 +9,10 @@ A model is an object with
   the world, its bound): what a robot of this model observes of itself beyond the shared
   entries. The unicycle adds :data:`OWN_VELOCITY` and :data:`HEADING`, the point robot
   nothing (its velocity is its velocity state q, which every robot observes);
-* ``step(p, q, r, theta, accel, config, v_max)``: the state after one control step, from the
-  off-axle points p (B, N, 2) m, the velocity states q (B, N, 2) m/s, the axle centres r
+* ``step(p, q, axle, theta, accel, config, v_max)``: the state after one control step, from the
+  off-axle points p (B, N, 2) m, the velocity states q (B, N, 2) m/s, the axle centres
   (B, N, 2) m, the headings theta (B, N) rad and the accelerations accel (B, N, 2) m/s^2 (in
-  the world frame); returns new arrays (p, q, vel, r, theta, heading), ``heading`` the pair
+  the world frame); returns new arrays (p, q, vel, axle, theta, heading), ``heading`` the pair
   (cos theta, sin theta) or None if the model has no heading.
 
 Adding a model is registering an object under a new name, before the environment is built::
@@ -91,9 +91,9 @@ class PointRobot:
     """The double integrator of Eq. (1): p moves with q, q with the acceleration (|q| <= v_max)."""
     observation = ()
 
-    def step(self, p, q, r, theta, accel, config, v_max):
+    def step(self, p, q, axle, theta, accel, config, v_max):
         p, q = double_integrator_step(p, q, accel, config.dt, v_max)
-        return p, q, q, r, theta, None
+        return p, q, q, axle, theta, None
 
     def __repr__(self):
         return "PointRobot()"
@@ -105,14 +105,14 @@ class Unicycle:
     limits (17), (18), integrated in ``config.substeps`` sub-steps (:mod:`formation_np.kinematics`)."""
     observation = (OWN_VELOCITY, HEADING)
 
-    def step(self, p, q, r, theta, accel, config, v_max):
+    def step(self, p, q, axle, theta, accel, config, v_max):
         q = clip_speed(q + accel * config.dt, v_max)
-        r, theta, _ = unicycle_step(r, theta, q, config.dt, config.off_axle, v_max,
+        axle, theta, _ = unicycle_step(axle, theta, q, config.dt, config.off_axle, v_max,
                                     config.w_max, config.substeps)
-        # the off-axle point p = r + d (cos, sin)(theta); the cos and sin serve the observation too
+        # the off-axle point p = axle + d (cos, sin)(theta); the cos and sin serve the observation too
         heading = (np.cos(theta), np.sin(theta))
-        p_new = r + config.off_axle * np.stack(heading, -1)
-        return p_new, q, (p_new - p) / config.dt, r, theta, heading
+        p_new = axle + config.off_axle * np.stack(heading, -1)
+        return p_new, q, (p_new - p) / config.dt, axle, theta, heading
 
     def __repr__(self):
         return "Unicycle()"

@@ -8,7 +8,7 @@ part independent of N and of the robots' numbering, so one set of weights drives
 
 * **One actor** mu(o) for all robots (parameter sharing: Gupta, Egorov & Kochenderfer 2017,
   "Cooperative multi-agent control using deep reinforcement learning"; Terry et al. 2020 on
-  why it works for homogeneous agents). o is the ``"local"`` observation of
+  why it works for homogeneous agents). o is the ``"nearest"`` observation of
   :mod:`formation_np.env`, whose width does not depend on N.
 * **A neighbourhood critic** Q(o_i, a_i, o_j1, a_j1, .., o_jk, a_jk, m): robot i's own
   observation and action and those of its k nearest neighbours j_1..j_k *in the order of
@@ -82,7 +82,7 @@ class SharedMADDPG(ActorCritic):
 
     Parameters
     ----------
-    obs_dim, act_dim : O (the "local" observation's width), A
+    obs_dim, act_dim : O (the "nearest" observation's width), A
     k : neighbour slots of the critic (``EnvConfig.k_nearest``)
     config : the learner's settings (learning rates, gamma, tau, ...)
     rng : numpy.random.Generator for the initial weights

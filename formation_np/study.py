@@ -119,7 +119,7 @@ def _learned(robot: str) -> dict:
 def baselines(env_cfg) -> dict:
     """{name: (name, world)} for the classical controllers in the world ``env_cfg`` as they
     drive it (:func:`~formation_np.baselines.baseline_world`: the acceleration action, the
-    "neighbours" observation). A controller is built by name for each evaluation
+    "all" observation). A controller is built by name for each evaluation
     (:meth:`Condition.policy`: with a moving reference, its feed-forward)."""
     return {name: (name, baseline_world(env_cfg)) for name in CONTROLLERS}
 

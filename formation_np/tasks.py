@@ -9,12 +9,12 @@ one of the kinds of ``TaskConfig.shapes``, centred, scaled so that its closest t
 :class:`TaskWorld` holds one :class:`formation_np.env.FormationEnv` per robot count N, each of
 B_N environments. Every episode of every environment draws its own task when it starts,
 including whether its robots start from their own estimates over lossy switching links. The
-shared learner sees the world as R = sum_g B_g N_g robots: observations ``(R, O)`` (the "local"
+shared learner sees the world as R = sum_g B_g N_g robots: observations ``(R, O)`` (the "nearest"
 observation has the same width O for every N), actions ``(R, A)``.
 
 Why each randomisation (measured A/Bs in ``figures/general.md``):
 * formations of every kind and N: a policy trained on one square learns where the others stand
-  *in that square*; the local observation can only generalise if the data does
+  *in that square*; the "nearest" observation can only generalise if the data does
   (``TaskConfig.formation="paper"`` trains on the paper's square alone, to measure that);
 * hard starts (antipodal, abreast, cluster, permuted targets): uniform starts rarely put robots
   in each other's way;
@@ -138,8 +138,8 @@ def draw_start(rng: np.random.Generator, scenario: Scenario, env_cfg: EnvConfig,
 class Group:
     """B environments of N robots, and the noise of each one's running episode."""
     env: FormationEnv
-    sense: np.ndarray            # (B,) std of this episode's sensing noise, m
-    act: np.ndarray              # (B,) std of this episode's actuation noise
+    sense_std: np.ndarray        # (B,) std of this episode's sensing noise, m
+    act_std: np.ndarray          # (B,) std of this episode's actuation noise (of the action's full scale)
 
 
 class TaskWorld:
@@ -147,7 +147,7 @@ class TaskWorld:
 
     Parameters
     ----------
-    env_cfg : the world's settings; must use ``observation="local"``
+    env_cfg : the world's settings; must use ``observation="nearest"``
     tasks : the task distribution
     n_envs : environments in all, split evenly over the team sizes (``tasks.sizes``)
     link_seed : seed of the link failures (of the episodes with lossy links)
@@ -158,8 +158,8 @@ class TaskWorld:
     """
 
     def __init__(self, env_cfg: EnvConfig, tasks: TaskConfig, n_envs: int, link_seed: int = 0):
-        if env_cfg.observation != "local":
-            raise ValueError('TaskWorld needs env_cfg.observation = "local" (one width for every N)')
+        if env_cfg.observation != "nearest":
+            raise ValueError('TaskWorld needs env_cfg.observation = "nearest" (one width for every N)')
         ns = list(tasks.sizes)
         if n_envs < len(ns):
             raise ValueError(f"n_envs ({n_envs}) must give every team size {ns} at least one environment")
@@ -172,28 +172,38 @@ class TaskWorld:
             # each N its own link seed, kept in EnvConfig's range (--seed 2**63 - 1 is valid)
             env = FormationEnv(sc, env_cfg.replace(link_seed=(link_seed + n) % 2 ** 63), int(b))
             self.groups.append(Group(env, np.zeros(b), np.zeros(b)))
-        self.B = sum(g.env.B for g in self.groups)                       # environments E
-        self.R = sum(g.env.B * g.env.N for g in self.groups)             # robots R
+        self.n_envs = sum(g.env.B for g in self.groups)                  # environments E
+        self.n_robots = sum(g.env.B * g.env.N for g in self.groups)      # robots R
         self.obs_dim, self.act_dim, self.k = self.groups[0].env.obs_dim, 2, env_cfg.k_nearest
         self.env_of = np.concatenate([np.repeat(np.arange(g.env.B) + off, g.env.N)
                                       for g, off in zip(self.groups, self._env_offsets())])
-        self._robots = np.bincount(self.env_of, minlength=self.B)        # (E,) robots of each
+        self._robots = np.bincount(self.env_of, minlength=self.n_envs)        # (E,) robots of each
         self._obs = [None] * len(self.groups)
 
     # ---- what the training loop reads (formation_np.learners.World) ------------------------
     @property
+    def B(self) -> int:
+        """E, the environments (:attr:`n_envs`): the name every World has (FormationEnv's B)."""
+        return self.n_envs
+
+    @property
+    def R(self) -> int:
+        """:attr:`n_robots`, the robots of all environments, under its name before issue 29."""
+        return self.n_robots
+
+    @property
     def action_shape(self) -> tuple:
         """(R, A): the actions step() takes, one row per robot."""
-        return (self.R, self.act_dim)
+        return (self.n_robots, self.act_dim)
 
     @property
     def rows_per_step(self) -> int:
         """R: the robot-transitions one step adds (what the shared learner's budgets count)."""
-        return self.R
+        return self.n_robots
 
     def robot_mean(self, x: np.ndarray) -> np.ndarray:
         """The mean over each environment's robots of a per-robot quantity: (R,) -> (E,)."""
-        return np.bincount(self.env_of, weights=x, minlength=self.B) / self._robots
+        return np.bincount(self.env_of, weights=x, minlength=self.n_envs) / self._robots
 
     def _env_offsets(self):
         return np.cumsum([0] + [g.env.B for g in self.groups])[:-1]
@@ -216,7 +226,7 @@ class TaskWorld:
         for gi, g in enumerate(self.groups):
             st = g.env.state()
             st.pop("last_obs", None)
-            st.update(sense=g.sense.copy(), act=g.act.copy())
+            st.update(sense=g.sense_std.copy(), act=g.act_std.copy())
             if self._obs[gi] is not None:
                 st["obs"] = self._obs[gi].copy()
             out.update({f"g{gi}.{k}": v for k, v in st.items()})
@@ -250,7 +260,7 @@ class TaskWorld:
                 g.env.load_state({k: v for k, v in st.items() if k not in ("sense", "act", "obs")})
             except ValueError as e:
                 raise ValueError(f"task world group {gi} (N = {g.env.N}): {e}") from None
-            g.sense, g.act = np.array(st["sense"], float), np.array(st["act"], float)
+            g.sense_std, g.act_std = np.array(st["sense"], float), np.array(st["act"], float)
             self._obs[gi] = np.array(st["obs"], float)
 
     # ---- episodes ---------------------------------------------------------------------------
@@ -269,8 +279,8 @@ class TaskWorld:
                          switch_every=[tasks.switch_every if lossy else cfg.switch_every])
             env.set_state([b], p[None], theta[None])
             noisy = rng.random() < tasks.noise_prob
-            g.sense[b] = rng.uniform(0, tasks.sense_noise_max) if noisy else 0.0
-            g.act[b] = rng.uniform(0, tasks.act_noise_max) if noisy else 0.0
+            g.sense_std[b] = rng.uniform(0, tasks.sense_noise_max) if noisy else 0.0
+            g.act_std[b] = rng.uniform(0, tasks.act_noise_max) if noisy else 0.0
 
     def _observe(self, gi: int, rng: np.random.Generator, obs: np.ndarray | None = None) -> np.ndarray:
         """Group gi's observations (B, N, O) with this episode's sensing noise on every observed
@@ -278,10 +288,10 @@ class TaskWorld:
         g = self.groups[gi]
         env = g.env
         obs = env.observe() if obs is None else obs
-        if g.sense.any():
+        if g.sense_std.any():
             obs = obs.copy()
             sl = env.obs_slices()
-            sigma = g.sense[:, None, None]
+            sigma = g.sense_std[:, None, None]
             obs[..., sl["error"]] += sigma * rng.standard_normal(obs[..., sl["error"]].shape)
             mask = np.repeat(env.neighbour_mask, 2, axis=-1)
             obs[..., sl["rel_pos"]] += sigma * mask * rng.standard_normal(mask.shape)
@@ -290,9 +300,9 @@ class TaskWorld:
     def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> np.ndarray:
         """Start the environments of ``mask`` (E,) bool (default all) on new tasks; returns the
         observations of all R robots (R, O)."""
-        mask = np.ones(self.B, bool) if mask is None else np.asarray(mask, bool)
-        if mask.shape != (self.B,):
-            raise ValueError(f"mask must have shape ({self.B},), got {mask.shape}")
+        mask = np.ones(self.n_envs, bool) if mask is None else np.asarray(mask, bool)
+        if mask.shape != (self.n_envs,):
+            raise ValueError(f"mask must have shape ({self.n_envs},), got {mask.shape}")
         for gi, (g, (_, es)) in enumerate(zip(self.groups, self._slices())):
             idx = np.flatnonzero(mask[es])
             if len(idx):
@@ -319,15 +329,15 @@ class TaskWorld:
         next_mask) arrays (B, N, ...) for :meth:`NeighbourhoodReplay.add_world` (what its
         ``store`` reads)."""
         actions = np.asarray(actions, float)
-        if actions.shape != (self.R, self.act_dim):
-            raise ValueError(f"actions must have shape (R, A) = ({self.R}, {self.act_dim}), got {actions.shape}")
+        if actions.shape != (self.n_robots, self.act_dim):
+            raise ValueError(f"actions must have shape (R, A) = ({self.n_robots}, {self.act_dim}), got {actions.shape}")
         out = {k: [] for k in ("obs", "rew", "term", "ended", "collided")}
         transitions = []
         for gi, (g, (rs, _)) in enumerate(zip(self.groups, self._slices())):
             env = g.env
             a = actions[rs].reshape(env.B, env.N, self.act_dim)
-            if g.act.any():
-                a = np.clip(a + g.act[:, None, None] * rng.standard_normal(a.shape), -1.0, 1.0)
+            if g.act_std.any():
+                a = np.clip(a + g.act_std[:, None, None] * rng.standard_normal(a.shape), -1.0, 1.0)
             nbr, mask = env.neighbours.copy(), env.neighbour_mask.copy()
             obs_t = self._obs[gi]
             o2, r, term, ended, info = env.step(a)

@@ -99,8 +99,8 @@ def _evaluate(agent, evaluation, loop: LoopState, res: TrainResult, t0: float) -
     ev = evaluation.run(agent)
     ev.update(transitions=loop.transitions, updates=agent.updates,
               seconds=round(time.perf_counter() - t0, 2),
-              approx_error=loop.last.get("approx_error", float("nan")),
-              critic_loss=loop.last.get("critic", float("nan")))
+              approx_error=loop.last_losses.get("approx_error", float("nan")),
+              critic_loss=loop.last_losses.get("critic", float("nan")))
     res.evals.append(ev)
     if evaluation.success(ev) and res.first_success is None:
         res.first_success = ev
@@ -113,7 +113,7 @@ def _progress_line(cfg, spec, loop: LoopState, rate: float) -> str:
     col = np.mean([x[1] for x in loop.recent]) if loop.recent else float("nan")
     return (f"episode {loop.episodes:6d} | {loop.transitions:8d} {spec.unit} | {rate:7.0f}/s | "
             f"reward {mean_r:8.2f} | collisions {col:5.1%} | approx err "
-            f"{loop.last.get('approx_error', float('nan')):.3f} | ETA {eta:5.0f} s")
+            f"{loop.last_losses.get('approx_error', float('nan')):.3f} | ETA {eta:5.0f} s")
 
 
 def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out_dir=None,

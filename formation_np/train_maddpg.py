@@ -1,4 +1,4 @@
-"""Training the per-agent learner (``TrainConfig.learner = "maddpg"``): its parts of the run.
+"""Training the per-agent learner (``TrainConfig.learner = "per_agent"``): its parts of the run.
 
 ``python -m formation_np.train`` runs every learner through the one harness of
 :mod:`formation_np.train` and the one loop of :mod:`formation_np.loop`; this module says what
@@ -140,7 +140,7 @@ def _learner(env: FormationEnv, cfg: TrainConfig, rng: np.random.Generator) -> M
 
 
 SPEC = LearnerSpec(
-    name="maddpg", unit="transitions",
+    name="per_agent", unit="transitions",
     world=lambda cfg, scenario, seed: FormationEnv(scenario, cfg.env, cfg.n_envs),
     learner=_learner,
     replay=lambda env, cfg: ReplayBuffer(cfg.buffer_size, env.N, env.obs_dim, env.act_dim,

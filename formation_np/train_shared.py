@@ -139,7 +139,7 @@ def evaluation(cfg: TrainConfig, scenario=None) -> Evaluation:
 # ---- bounds ---------------------------------------------------------------------------------------
 def _widths(cfg: TrainConfig) -> tuple[int, int, int]:
     """(O, A, k) of the shared learner's world, without building it."""
-    sl = observation_slices(cfg.tasks.n_max, "local", cfg.env.robot, cfg.env.k_nearest)
+    sl = observation_slices(cfg.tasks.n_max, "nearest", cfg.env.robot, cfg.env.k_nearest)
     return max(s.stop for s in sl.values()), 2, cfg.env.k_nearest
 
 

@@ -55,7 +55,7 @@ def test_closest_feasible_is_feasible_and_optimal(seed, K):
 
 
 def test_baselines_need_neighbours_observation():
-    with pytest.raises(ValueError, match="neighbours"):
+    with pytest.raises(ValueError, match="all"):
         orca(EnvConfig(observation="paper"))
 
 
@@ -110,7 +110,7 @@ def test_pd_potential_is_finite_for_robots_at_the_same_point():
 
     from formation_np.env import observation_slices
     cfg = EnvConfig(robot="point", random_headings=False)
-    sl = observation_slices(4, "neighbours", "point")
+    sl = observation_slices(4, "all", "point")
     obs = np.zeros((1, 4, 4 + 4 * 3))
     obs[0, 0, sl["rel_pos"]] = [-0.5, 0.0, 5.0, 5.0, 5.0, -5.0]
     with warnings.catch_warnings():

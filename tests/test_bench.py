@@ -1,4 +1,4 @@
-"""formation_np.bench's options: --agents alone times the maddpg learner at that size (it is not
+"""formation_np.bench's options: --agents alone times the per-agent learner at that size (it is not
 ignored), its range 2..64, and --phases refuses the options it would not use."""
 import json
 
@@ -7,10 +7,10 @@ import pytest
 from formation_np import bench
 
 
-def test_agents_alone_times_the_maddpg_learner_at_that_size(capsys):
+def test_agents_alone_times_the_per_agent_learner_at_that_size(capsys):
     assert bench.main(["--agents", "3", "--quick", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["learner"] == "maddpg" and out["agents"] == 3
+    assert out["learner"] == "per_agent" and out["agents"] == 3
 
 
 @pytest.mark.parametrize("argv, needle", [

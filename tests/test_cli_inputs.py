@@ -227,7 +227,7 @@ BENCH = [
     (["--blas-threads", "99999999999999999999"], 2, "--blas-threads"),
     (["--blas-threads", "0"], 2, "--blas-threads"),
     # issue 31: the learner's memory estimated before the work (a MemoryError traceback before)
-    (["--agents", "64"], 2, "--learner maddpg --agents 64 (its learner and a replay of random data) needs about"),
+    (["--agents", "64"], 2, "--learner per_agent --agents 64 (its learner and a replay of random data) needs about"),
     (["--learner", "maddpg", "--agents", "64", "--json"], 2, "needs about"),
 ]
 #: benchmarks/general_targets.py, a user-facing command: the CLIs' manners (issue 31)
@@ -249,7 +249,7 @@ _GA = ["--distribution", "formation_np/weights/general.npz"]
 GENERALISATION_ABLATION = [
     (["--square", "{tmp}/missing.npz", *_GA], 2, "missing.npz is neither a checkpoint"),
     (["--square", "{tmp}/d", *_GA], 2, "d holds no best.npz", "dir:d"),
-    (["--square", "formation_np/weights/horizon.npz", *_GA], 2, "--square: formation_np/weights/horizon.npz is a 'maddpg'-learner"),
+    (["--square", "formation_np/weights/horizon.npz", *_GA], 2, "--square: formation_np/weights/horizon.npz is a 'per_agent'-learner"),
     (["--square", "{tmp}/nan.npz", *_GA], 2, "--square: ", "nan:nan.npz"),
     (["--square", "{tmp}/c.fifo", *_GA], 2, "is neither a checkpoint", "fifo:c.fifo"),
     (["--square", "formation_np/weights/general.npz", "--distribution", "{tmp}/x.npz"], 2, "--distribution: "),

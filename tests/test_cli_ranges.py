@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("value", ["99999999999999999999", "9223372036854775807", "4294967297",
                                    "100000", str(runtime.MAX_BLAS_THREADS + 1), "0"])
 @pytest.mark.parametrize("main, extra", [(train.main, ["--preset", "smoke"]),
-                                         (bench.main, ["--learner", "maddpg", "--quick"])])
+                                         (bench.main, ["--learner", "per_agent", "--quick"])])
 def test_blas_threads_outside_the_range_are_refused(tmp_path, refused, main, extra, value):
     out = tmp_path / "r"
     argv = extra + ["--blas-threads", value] + (["--out", str(out)] if main is train.main else [])

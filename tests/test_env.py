@@ -58,7 +58,7 @@ def test_time_limit_ends_without_terminal():
     assert ended[0] and not term.any()
 
 
-@given(st.sampled_from(["point", "unicycle"]), st.sampled_from(["neighbours", "paper"]),
+@given(st.sampled_from(["point", "unicycle"]), st.sampled_from(["all", "paper"]),
        st.integers(0, 2**31))
 def test_batched_equals_one_by_one(robot, obs, seed):
     rng = RNG(seed)
@@ -112,11 +112,11 @@ def test_unicycle_limits_hold_in_env():
     env.reset(RNG(3), random_prob=1.0)
     for _ in range(30):
         th = env.theta.copy()
-        r = env.r.copy()
+        r = env.axle.copy()
         env.step(RNG().uniform(-5, 5, (4, 4, 2)))
         dth = (env.theta - th + np.pi) % (2 * np.pi) - np.pi
         assert np.all(np.abs(dth) <= 0.2 * 1.0 + 1e-9)
-        assert np.all(np.linalg.norm(env.r - r, axis=-1) <= 0.2 * 1.0 + 1e-9)
+        assert np.all(np.linalg.norm(env.axle - r, axis=-1) <= 0.2 * 1.0 + 1e-9)
 
 
 def test_consensus_in_env_converges_from_own_estimates():
@@ -213,7 +213,7 @@ def test_consensus_converges_with_intermittent_or_switching_links(changes):
     np.testing.assert_allclose(env.est, 0.0, atol=1e-3)
 
 
-@given(st.sampled_from(["point", "unicycle"]), st.sampled_from(["neighbours", "paper"]),
+@given(st.sampled_from(["point", "unicycle"]), st.sampled_from(["all", "paper"]),
        st.integers(0, 2**31))
 def test_observation_equals_the_table_robot_by_robot(robot, observation, seed):
     """observe() (one matrix product and a rotation) against the docstring's table, written out
@@ -231,7 +231,7 @@ def test_observation_equals_the_table_robot_by_robot(robot, observation, seed):
             Rt = np.array([[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])   # R(-theta_ci)
             p, v = env.p[b], env.vel[b]
             err = env.desired()[b, i] - p[i]
-            if observation == "neighbours":
+            if observation == "all":
                 others = [j for j in range(4) if j != i]
                 vecs = [env.q[b, i], err] + [p[j] - p[i] for j in others] + [v[j] - v[i] for j in others]
             else:
@@ -502,7 +502,7 @@ def test_observation_gathers_exactly_what_the_dense_observation_map_gives(n):
     with the dense (N P, 5 N) map: every robot type and observation, the same floats."""
     rng = RNG(n)
     for robot in ("point", "unicycle"):
-        for observation in ("neighbours", "paper"):
+        for observation in ("all", "paper"):
             env = FormationEnv(grid_scenario(n), EnvConfig(robot=robot, observation=observation), n_envs=3)
             env.reset(rng, random_prob=0.0)
             env.est = env.est + rng.uniform(-1, 1, env.est.shape) * [0.5, 0.5, 3.0]   # turned frames
@@ -546,7 +546,7 @@ def test_a_world_of_max_robots_robots_takes_megabytes_not_gigabytes():
     assert env.obs_dim == 4 * n + 4 and peak < 16 * 2 ** 20, peak / 2 ** 20
 
 
-# ---- the "local" observation's neighbourhood (issue 31: a mask set on padded slots and a
+# ---- the "nearest" observation's neighbourhood (issue 31: a mask set on padded slots and a
 # neighbourhood that is not the observed one went unnoticed here)
 @pytest.mark.parametrize("n, k", [(3, 5), (4, 3), (2, 4)])
 def test_local_neighbours_are_the_observed_robots_and_padded_slots_are_empty(n, k):
@@ -554,7 +554,7 @@ def test_local_neighbours_are_the_observed_robots_and_padded_slots_are_empty(n, 
     a = 2 * np.pi * np.arange(n) / n
     ring = np.stack([np.cos(a), np.sin(a)], 1)
     sc = Scenario(initial_positions=2.0 * ring, offsets=1.2 * ring)
-    env = FormationEnv(sc, EnvConfig(observation="local", k_nearest=k, action="velocity"), 3)
+    env = FormationEnv(sc, EnvConfig(observation="nearest", k_nearest=k, action="velocity"), 3)
     rng = np.random.default_rng(n)
     obs = env.reset(rng, random_prob=1.0)
     sl, m = env.obs_slices(), min(k, n - 1)

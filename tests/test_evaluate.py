@@ -100,7 +100,7 @@ def test_rollouts_each_around_its_own_reference_equal_one_rollout_per_reference(
     from formation_np.config import EnvConfig
     from formation_np.scenario import paper_scenario
     sc = paper_scenario()
-    cfg = EnvConfig(action="acceleration", observation="neighbours")
+    cfg = EnvConfig(action="acceleration", observation="all")
     rng = np.random.default_rng(3)
     starts, headings = ev.random_starts(rng, 3, sc, cfg)
     refs = np.array([[0.0, 0.0, 0.0], [4.0, -2.0, 0.7], [-3.0, 5.0, -2.0]])
@@ -128,7 +128,7 @@ def test_the_hard_suite_runs_one_batch_a_family(monkeypatch):
     from formation_np.config import EnvConfig
     from formation_np.scenario import paper_scenario
     monkeypatch.setattr(ev, "rollout", spy)
-    cfg = EnvConfig(action="acceleration", observation="neighbours")
+    cfg = EnvConfig(action="acceleration", observation="all")
     out = ev.evaluate_hard(orca(cfg), paper_scenario(), cfg, 3, seed=0, k=5)
     assert calls == [5] * len(FAMILIES) and out["episodes"] == 5 * len(FAMILIES)
 
@@ -169,7 +169,7 @@ def test_the_closest_pair_recorded_is_the_one_of_the_positions():
     from formation_np.config import EnvConfig
     from formation_np.env import pair_distances
     from formation_np.scenario import paper_scenario
-    cfg = EnvConfig(action="acceleration", observation="neighbours")
+    cfg = EnvConfig(action="acceleration", observation="all")
     sc = paper_scenario()
     starts, headings = ev.random_starts(np.random.default_rng(4), 5, sc, cfg)
     ro = ev.rollout(orca(cfg), sc, cfg, 40, starts, headings)
@@ -192,7 +192,7 @@ def test_the_hard_suite_overall_is_the_metrics_of_all_its_rollouts_together(monk
         return kept[-1]
 
     monkeypatch.setattr(ev, "rollout", spy)
-    cfg = EnvConfig(action="acceleration", observation="neighbours")
+    cfg = EnvConfig(action="acceleration", observation="all")
     out = ev.evaluate_hard(orca(cfg), paper_scenario(), cfg, 30, seed=1, k=3)
     whole = ev.metrics(ev.concat_rollouts(kept))
     assert {k: v for k, v in out.items() if k != "families"} == whole
@@ -263,7 +263,7 @@ def test_reference_velocity_w_turns_the_desired_points_by_omega_t(monkeypatch, c
 
 @pytest.mark.parametrize("n, k", [(4, 3), (4, 5), (8, 5), (3, 8)])
 def test_sensing_noise_lands_on_the_observed_positions_only(n, k):
-    """with_noise on the "local" observation perturbs the error and the relative positions of
+    """with_noise on the "nearest" observation perturbs the error and the relative positions of
     the slots that hold a robot, and nothing else (not q, the desired point's velocity, the
     relative velocities, the mask, the padded slots, the unicycle's own entries)."""
     from formation_np.config import EnvConfig
@@ -272,14 +272,14 @@ def test_sensing_noise_lands_on_the_observed_positions_only(n, k):
     a = 2 * np.pi * np.arange(n) / n
     ring = np.stack([np.cos(a), np.sin(a)], 1)
     sc = Scenario(initial_positions=3.0 * ring, offsets=1.5 * ring, reference_velocity=[0.1, 0, 0.05])
-    cfg = EnvConfig(observation="local", k_nearest=k, action="velocity")
+    cfg = EnvConfig(observation="nearest", k_nearest=k, action="velocity")
     env = FormationEnv(sc, cfg, 2)
     obs = env.reset(np.random.default_rng(0), random_prob=1.0)
     env.step(np.full((2, n, 2), 0.3))
     obs = env.observe()
     seen = []
     noisy = ev.with_noise(lambda o: seen.append(o) or np.zeros(o.shape[:-1] + (2,)), n, "unicycle",
-                          np.random.default_rng(1), sense=0.2, observation="local", k_nearest=k)
+                          np.random.default_rng(1), sense=0.2, observation="nearest", k_nearest=k)
     noisy(obs)
     diff = seen[0] - obs
     sl = env.obs_slices()

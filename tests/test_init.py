@@ -60,7 +60,7 @@ def test_init_refuses_what_cannot_start_a_run(first, tmp_path, capsys):
     policy = checkpoint.export_policy(first, tmp_path / "policy.npz")
     with pytest.raises(ValueError, match="only a policy"):
         train(CFG, init=policy, progress=quiet)
-    with pytest.raises(ValueError, match="'maddpg' learner"):
+    with pytest.raises(ValueError, match="'per_agent' learner"):
         train(CFG, init=train_mod.Path(train_mod.__file__).parent / "weights" / "horizon.npz",
               progress=quiet)
     rc = train_mod.main(["--preset", "general", "--out", str(tmp_path / "o"), "--init",

@@ -142,11 +142,11 @@ def test_a_learners_own_settings_are_checked_at_construction(toy):
     assert toy.replace(dtype="float64").dtype == "float64"
 
 
-@pytest.mark.parametrize("name", ["maddpg", "shared"])
+@pytest.mark.parametrize("name", ["per_agent", "shared"])
 def test_the_built_in_learners_meet_the_contract(name):
     """Each built-in spec's world, replay and learner are what formation_np.learners' protocols
     name, and the world's action shape and rows per step agree with one step of it."""
-    cfg = preset("smoke") if name == "maddpg" else preset("general").replace(n_envs=6, hidden=(8, 8))
+    cfg = preset("smoke") if name == "per_agent" else preset("general").replace(n_envs=6, hidden=(8, 8))
     spec = learners.get(name)
     rng = np.random.default_rng(0)
     from formation_np.scenario import paper_scenario

@@ -24,10 +24,10 @@ def _grid(n, spacing=1.2):
 
 
 def _obs(n, B=1, seed=0, half=None):
-    """Random 'neighbours' observations of n unicycles (B, n, O)."""
+    """Random 'all' observations of n unicycles (B, n, O)."""
     rng = np.random.default_rng(seed)
     half = np.sqrt(n) if half is None else half
-    O = observation_slices(n, "neighbours", "unicycle")["vel"].stop + 2
+    O = observation_slices(n, "all", "unicycle")["vel"].stop + 2
     return rng.uniform(-half, half, (B, n, O))
 
 

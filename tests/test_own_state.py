@@ -6,17 +6,17 @@ from formation_np.config import EnvConfig
 from formation_np.env import FormationEnv, observation_slices
 from formation_np.scenario import load_scenario, paper_scenario
 
-LOCAL = EnvConfig(observation="local", action="velocity")
+LOCAL = EnvConfig(observation="nearest", action="velocity")
 
 
 def test_the_layout_drops_exactly_the_own_motion():
-    full = observation_slices(4, "local", "unicycle", 3)
-    lean = observation_slices(4, "local", "unicycle", 3, own_state=False)
+    full = observation_slices(4, "nearest", "unicycle", 3)
+    lean = observation_slices(4, "nearest", "unicycle", 3, own_state=False)
     assert set(full) - set(lean) == {"q", "vel", "heading"}
     assert max(s.stop for s in lean.values()) == max(s.stop for s in full.values()) - 6
     # the point robot has no entries of its own: only q goes
-    assert set(observation_slices(4, "local", "point", 3)) - \
-        set(observation_slices(4, "local", "point", 3, own_state=False)) == {"q"}
+    assert set(observation_slices(4, "nearest", "point", 3)) - \
+        set(observation_slices(4, "nearest", "point", 3, own_state=False)) == {"q"}
 
 
 def test_the_entries_kept_are_the_full_observations():
@@ -51,8 +51,8 @@ def test_renumbering_permutes_rows_only():
 
 
 def test_only_the_local_observation_has_the_option():
-    with pytest.raises(ValueError, match="own_state=False is an option of the 'local' observation"):
-        EnvConfig(observation="neighbours", own_state=False)
+    with pytest.raises(ValueError, match="own_state=False is an option of the 'nearest' observation"):
+        EnvConfig(observation="all", own_state=False)
     with pytest.raises(ValueError, match="own_state"):
         observation_slices(4, "paper", "unicycle", own_state=False)
 
@@ -78,6 +78,6 @@ def test_absolute_neighbour_velocities_are_the_relative_ones_plus_the_own():
 
 def test_neighbour_velocity_is_an_option_of_the_local_observation():
     with pytest.raises(ValueError, match="neighbour_velocity"):
-        EnvConfig(observation="neighbours", neighbour_velocity="absolute")
+        EnvConfig(observation="all", neighbour_velocity="absolute")
     with pytest.raises(ValueError, match="neighbour_velocity must be one of"):
-        EnvConfig(observation="local", neighbour_velocity="both")
+        EnvConfig(observation="nearest", neighbour_velocity="both")

@@ -43,13 +43,13 @@ def test_a_robot_model_added_by_name_drives_the_world(registries):
     """A point robot at half the acceleration: its own observation (no vel, no heading) and
     its own motion, through the same step()."""
     class SlowPoint(PointRobot):
-        def step(self, p, q, r, theta, accel, config, v_max):
-            return super().step(p, q, r, theta, 0.5 * accel, config, v_max)
+        def step(self, p, q, axle, theta, accel, config, v_max):
+            return super().step(p, q, axle, theta, 0.5 * accel, config, v_max)
 
     ROBOTS["slow"] = SlowPoint()
     slow, fast = (FormationEnv(config=EnvConfig(robot=name, random_headings=False))
                   for name in ("slow", "point"))
-    assert slow.obs_dim == fast.obs_dim == max(s.stop for s in observation_slices(4, "neighbours", "slow").values())
+    assert slow.obs_dim == fast.obs_dim == max(s.stop for s in observation_slices(4, "all", "slow").values())
     for env in (slow, fast):
         env.reset(np.random.default_rng(0), random_prob=0.0)
         env.step(np.full((1, 4, 2), 0.4))
@@ -67,7 +67,7 @@ def test_a_robot_model_declares_its_own_observation_entry(registries):
                              np.linalg.norm(world.vel[idx], axis=-1, keepdims=True), high=3.0),)
 
     ROBOTS["speedy"] = SpeedPoint()
-    for kind in ("neighbours", "local"):
+    for kind in ("all", "nearest"):
         cfg = EnvConfig(robot="speedy", observation=kind, random_headings=False)
         env = FormationEnv(config=cfg, n_envs=2)
         plain = FormationEnv(config=cfg.replace(robot="point"), n_envs=2)
@@ -96,7 +96,7 @@ def test_a_controller_added_by_name_runs_through_the_evaluation(registries):
     rolled out; it reaches the formation from the paper's start with the point robot."""
     def pd_only(config, kp=1.0, kd=1.6):             # a_i = kp e_i - kd q_i, in units of a_max
         def policy(obs):
-            sl = observation_slices(obs.shape[1], "neighbours", config.robot)
+            sl = observation_slices(obs.shape[1], "all", config.robot)
             a = kp * obs[..., sl["error"]] - kd * obs[..., sl["q"]]
             return np.clip(a / config.a_max, -1.0, 1.0)
         return policy

@@ -148,3 +148,44 @@ def test_resume_npz_holds_the_owners_state_and_no_side_arrays(straight):
     assert {"approx.adam.M", "approx.adam.V", "env.p", "env.heading_cos", "env.last_obs"} <= names
     _, _, meta = checkpoint.load(out / "resume.npz")
     assert set(meta["env_generators"]) == {"link_rng"}
+
+
+def _with_old_names(path):
+    """Rewrite checkpoint ``path`` as a run from before issue 29 wrote it: its configuration
+    with the observation and the learner under their old names ("neighbours", "maddpg")."""
+    import json
+    with np.load(path, allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files}
+    d = json.loads(str(members["config_json"]))
+    assert d["env"]["observation"] == "all" and d["learner"] == "per_agent"
+    d["env"]["observation"], d["learner"] = "neighbours", "maddpg"
+    members["config_json"] = np.array(json.dumps(d, sort_keys=True))
+    np.savez_compressed(path, **members)
+
+
+def test_a_checkpoint_with_the_old_names_resumes_bit_identical(straight, tmp_path):
+    """Issue 29 renamed observation "neighbours" -> "all" and learner "maddpg" -> "per_agent":
+    a resume checkpoint whose configuration holds the old names is the same run (the resume's
+    configuration comparison sees no difference) and ends bit-identical."""
+    out, _ = straight
+    train(CFG.replace(total_transitions=400), seed=3, out_dir=tmp_path, progress=quiet)
+    for p in tmp_path.glob("*.npz"):
+        _with_old_names(p)
+    logs = []
+    train(CFG, seed=3, out_dir=tmp_path, resume=True, progress=logs.append)
+    assert any("resumed at 400" in s and "not exact" not in s for s in logs)
+    assert_same_learner(weights(out / "final.npz")[0], weights(tmp_path / "final.npz")[0])
+
+
+def test_the_old_names_are_accepted_by_set_and_stored_as_the_new():
+    from formation_np.config import EnvConfig, TrainConfig
+    from formation_np.overrides import parse_override
+    for old, new in (("neighbours", "all"), ("local", "nearest")):
+        key, value = parse_override(f"env.observation={old}")
+        assert EnvConfig(**{key[4:]: value}).observation == new
+        assert EnvConfig(observation=old) == EnvConfig(observation=new)
+    assert TrainConfig(learner="maddpg") == TrainConfig(learner="per_agent")
+    assert checkpoint.config_from_json(checkpoint.config_to_json(
+        TrainConfig(learner="maddpg"))).learner == "per_agent"
+    with pytest.raises(ValueError, match="observation"):
+        EnvConfig(observation="neighbors")

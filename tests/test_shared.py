@@ -1,4 +1,4 @@
-"""The shared learner (formation_np.shared), its replay rows and the "local" observation."""
+"""The shared learner (formation_np.shared), its replay rows and the "nearest" observation."""
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -11,7 +11,7 @@ from formation_np.replay import NeighbourhoodReplay
 from formation_np.scenario import Scenario
 from formation_np.shared import SharedMADDPG, critic_width
 
-LOCAL = EnvConfig(observation="local", robot="unicycle", k_nearest=3)
+LOCAL = EnvConfig(observation="nearest", robot="unicycle", k_nearest=3)
 
 
 def _world(n, rng, cfg=LOCAL, B=3):
@@ -38,10 +38,10 @@ def test_local_observation_on_a_hand_made_scene_pads_and_masks():
     # three robots on the x-axis at 0, 1, 3 m; k = 3 > N - 1 = 2: one padded slot
     sc = Scenario(initial_positions=[[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]],
                   offsets=[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
-    env = FormationEnv(sc, EnvConfig(observation="local", robot="point", random_headings=False), 1)
+    env = FormationEnv(sc, EnvConfig(observation="nearest", robot="point", random_headings=False), 1)
     env.set_state([0], sc.initial_positions[None], np.zeros((1, 3)))
     obs = env.observe()[0, 0]                                     # robot 0
-    sl = observation_slices(3, "local", "point", 3)
+    sl = observation_slices(3, "nearest", "point", 3)
     assert obs.shape == (max(s.stop for s in sl.values()),)
     np.testing.assert_allclose(obs[sl["rel_pos"]], [1.0, 0.0, 3.0, 0.0, 0.0, 0.0])      # nearest first
     np.testing.assert_allclose(obs[sl["mask"]], [1.0, 1.0, 0.0])
@@ -55,7 +55,7 @@ def test_local_observation_is_in_the_estimate_frame():
     # the same scene turned by 90 degrees with the reference: the observation does not change
     p = np.array([[0.0, 0.0], [1.0, 0.3], [3.0, -0.5]])
     f = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
-    cfg = EnvConfig(observation="local", robot="point", random_headings=False)
+    cfg = EnvConfig(observation="nearest", robot="point", random_headings=False)
     obs = []
     for th in (0.0, np.pi / 2):
         R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
@@ -96,7 +96,7 @@ def test_local_observation_is_invariant_to_renumbering(n, seed):
 def test_desired_velocity_entry_is_the_reference_feed_forward():
     sc = Scenario(initial_positions=[[0.0, 0.0], [2.0, 0.0]], offsets=[[-1.0, 0.0], [1.0, 0.0]],
                   reference_velocity=[0.1, -0.05, 0.0])
-    env = FormationEnv(sc, EnvConfig(observation="local", robot="point"), 1)
+    env = FormationEnv(sc, EnvConfig(observation="nearest", robot="point"), 1)
     env.set_state([0], sc.initial_positions[None], np.zeros((1, 2)))
     sl = env.obs_slices()
     np.testing.assert_allclose(env.observe()[0, :, sl["ref_vel"]], [[0.1, -0.05], [0.1, -0.05]])

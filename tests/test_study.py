@@ -56,7 +56,7 @@ def test_controllers_run_in_their_own_worlds(horizon_shipped):
     assert actions == {"learned γ=0.001": "acceleration", "learned horizon γ=0.9": "velocity",
                        "learned general γ=0.9": "velocity", "pd_potential": "acceleration",
                        "orca": "acceleration"}
-    assert ctrl["learned general γ=0.9"][1].observation == "local"    # the shared policy's own world
+    assert ctrl["learned general γ=0.9"][1].observation == "nearest"    # the shared policy's own world
     assert ctrl["learned horizon γ=0.9"][1].reward == "progress"      # the checkpoint's own world
     assert list(study.controllers("point")) == ["learned γ=0.001", "pd_potential", "orca"]
     # a condition changes every world alike

@@ -64,12 +64,12 @@ def test_task_world_steps_every_n_and_stores_robot_rows():
     assert sorted({g.env.N for g in world.groups}) == [3, 4, 5, 6, 7, 8]
     rng = np.random.default_rng(0)
     obs = world.reset(rng)
-    assert obs.shape == (world.R, world.obs_dim) and world.R == 2 * sum(range(3, 9))
-    o2, r, term, ended, info = world.step(np.zeros((world.R, 2)), rng)
-    assert o2.shape == obs.shape and r.shape == (world.R,) and ended.shape == (world.B,)
+    assert obs.shape == (world.n_robots, world.obs_dim) and world.n_robots == 2 * sum(range(3, 9))
+    o2, r, term, ended, info = world.step(np.zeros((world.n_robots, 2)), rng)
+    assert o2.shape == obs.shape and r.shape == (world.n_robots,) and ended.shape == (world.n_envs,)
     assert len(info["transitions"]) == len(world.groups)
     with pytest.raises(ValueError, match="actions must have shape"):
-        world.step(np.zeros((world.R + 1, 2)), rng)
+        world.step(np.zeros((world.n_robots + 1, 2)), rng)
 
 
 def test_task_world_draws_lossy_episodes_and_noise():
@@ -78,10 +78,10 @@ def test_task_world_draws_lossy_episodes_and_noise():
     world.reset(np.random.default_rng(0))
     for g in world.groups:
         assert g.env.own_estimates.all() and np.all(g.env.link_dropout == 0.3) and np.all(g.env.switch_every == 5)
-        assert np.all(g.sense > 0) and np.all(g.act > 0)
+        assert np.all(g.sense_std > 0) and np.all(g.act_std > 0)
     calm = TaskWorld(cfg.env, cfg.tasks.replace(lossy_fraction=0.0, noise_prob=0.0), 6)
     calm.reset(np.random.default_rng(0))
-    assert not any(g.env.own_estimates.any() or g.sense.any() for g in calm.groups)
+    assert not any(g.env.own_estimates.any() or g.sense_std.any() for g in calm.groups)
 
 
 def test_validation_set_is_fixed_and_covers_every_n():
@@ -136,7 +136,7 @@ def recorded_shared_training():
         buf_init(self, *a, **kw)
 
     def step(self, actions, rng):
-        steps.append((len(bufs[0]), self.R))
+        steps.append((len(bufs[0]), self.n_robots))
         return world_step(self, actions, rng)
 
     def spy(self, batch):
@@ -245,7 +245,7 @@ def test_lossy_episodes_mix_their_estimates_over_failing_and_switching_links():
         rng = np.random.default_rng(0)
         world.reset(rng)
         before = [(g.env.est.copy(), g.env.ref.copy()) for g in world.groups]
-        world.step(np.zeros((world.R, 2)), rng)
+        world.step(np.zeros((world.n_robots, 2)), rng)
         for g, (est, ref) in zip(world.groups, before):
             env = g.env
             full = env.consensus.step(est, ref, env.ref_velocity, env.config.dt)
@@ -307,8 +307,8 @@ def test_the_stored_action_is_the_applied_one():
     import copy
     world, rng = _noisy_world(3, 4, act_noise_max=0.5)
     world.reset(rng)
-    assert all(g.act.min() > 0 for g in world.groups)
-    a = rng.uniform(-0.5, 0.5, (world.R, 2))
+    assert all(g.act_std.min() > 0 for g in world.groups)
+    a = rng.uniform(-0.5, 0.5, (world.n_robots, 2))
     before = [copy.deepcopy(g.env) for g in world.groups]
     _, _, _, _, info = world.step(a, rng)
     rows = np.cumsum([0] + [g.env.B * g.env.N for g in world.groups])
@@ -327,8 +327,8 @@ def test_sensing_noise_leaves_padded_slots_empty():
     obs = world.reset(rng)
     env = world.groups[0].env
     sl, k = env.obs_slices(), env.config.k_nearest
-    assert k == 3 and world.groups[0].sense.min() > 0
-    for o in (obs, world.step(np.zeros((world.R, 2)), rng)[0]):
+    assert k == 3 and world.groups[0].sense_std.min() > 0
+    for o in (obs, world.step(np.zeros((world.n_robots, 2)), rng)[0]):
         o = o.reshape(env.B, env.N, -1)
         rel = o[..., sl["rel_pos"]].reshape(env.B, env.N, k, 2)
         assert np.all(rel[:, :, 1:] == 0.0) and np.all(o[..., sl["mask"]][..., 1:] == 0.0)
@@ -350,7 +350,7 @@ def test_the_stored_neighbourhood_is_the_one_the_robot_observed():
     m = min(env.config.k_nearest, env.N - 1)
     for _ in range(8):
         p_before = env.p.copy()
-        _, _, _, _, info = world.step(rng.uniform(-1, 1, (world.R, 2)), rng)
+        _, _, _, _, info = world.step(rng.uniform(-1, 1, (world.n_robots, 2)), rng)
         obs_t, _, _, o2, _, nbr, mask, next_nbr, next_mask = info["transitions"][0]
         want = np.argsort(pair_distances(p_before), axis=-1, kind="stable")[..., :m]
         np.testing.assert_array_equal(nbr[..., :m], want)
@@ -407,7 +407,7 @@ def test_the_paper_formation_trains_on_the_square_alone():
         env = world.groups[0].env
         np.testing.assert_array_equal(env.offsets, np.broadcast_to(PAPER_OFFSETS, env.offsets.shape))
         refs.append(env.reference0.copy())
-    assert len(world.groups) == 1 and world.R == 32
+    assert len(world.groups) == 1 and world.n_robots == 32
     assert np.ptp(np.concatenate(refs)[..., 2]) > 1.0              # the reference angle still drawn
     for sc, _, _, _ in validation_tasks(tasks, cfg.env):
         np.testing.assert_array_equal(sc.offsets, PAPER_OFFSETS)

@@ -13,7 +13,7 @@ def keep_right(policy, n_agents: int, robot: str, angle: float = 0.3):
     """Wrap a policy so every robot aims a little to the right of its target: the observed error
     e_i is turned clockwise by ``angle`` rad. Near the target the turned error still points
     within 90 degrees of the target, so the robot still arrives (on a slight spiral)."""
-    sl = observation_slices(n_agents, "neighbours", robot)
+    sl = observation_slices(n_agents, "all", robot)
     c, s = np.cos(angle), np.sin(angle)
     k = sl["error"].start
 

@@ -20,7 +20,7 @@ def exercise_1(steps=10):
     Returns (positions (T, 4, 2), observations (T, 4, O)) of the T = steps + 1 scenes."""
     sc = Scenario(initial_positions=[[0.0, 0.0], [1.0, 0.0], [0.0, 2.0], [-3.0, 0.0]],
                   offsets=[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
-    env = FormationEnv(sc, EnvConfig(observation="local", robot="point", k_nearest=1, random_headings=False))
+    env = FormationEnv(sc, EnvConfig(observation="nearest", robot="point", k_nearest=1, random_headings=False))
     env.set_state([0], sc.initial_positions[None], np.zeros((1, 4)))
     positions, observations = [env.p[0].copy()], [env.observe()[0]]
     for _ in range(steps):
@@ -54,7 +54,7 @@ def exercise_2(updates=300):
     uniform random here: its mean is near 0, the policy's is not, and the gap shows it.
     Returns (before, after, RMS action gap after (units of the full scale))."""
     rng = np.random.default_rng(0)
-    world = FormationEnv(Scenario(), EnvConfig(observation="local"), 16)
+    world = FormationEnv(Scenario(), EnvConfig(observation="nearest"), 16)
     buf = random_step_replay(world, 60, rng)        # 60 steps of random actions in 16 worlds
     agent = SharedMADDPG(world.obs_dim, 2, 3, TrainConfig(dtype="float64", gamma=0.9, hidden=(32, 32)), rng)
     batch = buf.sample(512, rng)
