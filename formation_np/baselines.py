@@ -41,7 +41,7 @@ def baseline_world(env_cfg: EnvConfig) -> EnvConfig:
     interface, the acceleration action and the full "all" observation (robot model,
     reward, limits, links and noise stay the policy's, so both meet the same world)."""
     return env_cfg.replace(action="acceleration", observation="all", own_state=True,
-                           velocity_map="linear", prior_gain=0.0)
+                           neighbour_velocity="relative", velocity_map="linear", prior_gain=0.0)
 
 
 def _split(obs: np.ndarray, robot: str):

@@ -676,8 +676,11 @@ PRESETS = {
     # one controller for any formation (formation_np.shared, formation_np.tasks): the horizon
     # preset's world with the "nearest" observation and the literal collision rule, one shared
     # learner, trained over random formations of 3-8 robots, hard starts, moving references and
-    # noise in a quarter of the episodes; every choice an A/B of figures/general.md
-    "general": TrainConfig(gamma=0.9, total_transitions=6_000_000, learner="shared", processes=1,
+    # noise in a quarter of the episodes; the observation carries none of the robot's own motion
+    # (own_state=False, the neighbours' velocities absolute: issue 28, what made it stop at its
+    # target); the approximator on the second core (processes=2: the same numbers as one);
+    # every choice an A/B of figures/general.md
+    "general": TrainConfig(gamma=0.9, total_transitions=6_000_000, learner="shared", processes=2,
                            batch_size=1024, buffer_size=1_000_000, n_envs=36, warmup=20_000,
                            noise_decay=2_000_000, eval_every=200_000, eval_random_starts=4, lr_end=0.1,
                            tasks=TaskConfig(hard_start_prob=0.3, lossy_fraction=0.0, noise_prob=0.25),
@@ -685,6 +688,7 @@ PRESETS = {
                                          reward="progress", error_weight=0.5, accel_weight=0.5,
                                          collision_ends_episode=False, close_pair_prob=0.25,
                                          collision_rule="literal", observation="nearest",
+                                         own_state=False, neighbour_velocity="absolute",
                                          random_start_prob=1.0)),
     # seconds, for tests and the chapters' smoke mode
     "smoke": TrainConfig(total_transitions=2_000, warmup=500, n_envs=8, batch_size=32,

@@ -119,3 +119,14 @@ def test_pd_potential_is_finite_for_robots_at_the_same_point():
     assert np.all(np.isfinite(a))
     assert np.allclose(a[0, 0], [0.8, 0.0])          # 0.6 (1/0.5 - 1) / 0.25 / a_max, to the right
     assert np.allclose(a[0, 1:], 0.0)                # at rest on target, only coincident neighbours
+
+
+def test_baseline_world_of_every_preset_is_a_valid_world():
+    # every observation option of a learned policy's world is reset for the baselines (the
+    # general preset's absolute neighbour velocities once made baseline_world raise)
+    from formation_np.baselines import baseline_world
+    from formation_np.config import PRESETS
+    for name, cfg in PRESETS.items():
+        w = baseline_world(cfg.env)
+        assert (w.observation, w.action, w.own_state, w.neighbour_velocity) == \
+            ("all", "acceleration", True, "relative"), name
