@@ -117,6 +117,26 @@ for sc in (five, renumbered):
 print("renumbered observation == permuted rows:", np.allclose(obs[1], obs[0][perm]))
 
 # %% [markdown]
+# **What the `general` preset leaves out.** The table above is the observation with every entry.
+# The preset trains without the robot's own motion: `own_state=False` drops $q_i$ (and the
+# unicycle's own velocity and heading), and `neighbour_velocity="absolute"` gives the
+# neighbours' velocities $v_j$ instead of $v_j - v_i$, which carry $v_i$ too. So nothing a robot
+# sees changes *because it moves*; only its error and its neighbours do. With its own motion in
+# the input, the learned policy circled its target at a few cm/s (the feedback loop through its
+# own velocity; `figures/general.md`, "Why `general` moves at its target", measures it by
+# zeroing inputs of a trained policy); without it, the shipped policy stands still there.
+
+# %%
+from formation_np.config import preset
+
+g = preset("general").env
+full = observation_slices(3, "nearest", g.robot, g.k_nearest)
+used = observation_slices(3, "nearest", g.robot, g.k_nearest, own_state=g.own_state)
+print(f"own_state={g.own_state}, neighbour_velocity={g.neighbour_velocity!r}")
+print("entries left out:", sorted(set(full) - set(used)),
+      f"- width {max(s.stop for s in full.values())} -> {max(s.stop for s in used.values())}")
+
+# %% [markdown]
 # ## 2. One actor, a neighbourhood critic, one approximator
 #
 # **Parameter sharing** (Gupta, Egorov & Kochenderfer 2017): identical robots share one actor
