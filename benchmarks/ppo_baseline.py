@@ -55,7 +55,7 @@ Evaluated with the project's own criterion through ``formation_np.evaluate.evalu
 ``python -m formation_np.evaluate --scenario random --policy horizon`` and of ORCA
 (``--controller orca``). The learning curve evaluates the current policy every
 ``--curve-every`` robot-steps (at the first iteration at or past each multiple) on 50 other
-random starts (seed 1), the starts of ``benchmarks/general_curve.py``, so the reported test
+random starts (seed 1; ``benchmarks/learning_curves.py``, the starts of ``general_curve.py``), so the reported test
 starts never select anything: the final policy is the last one. Writes the results as JSON
 (``--out``) and prints one JSON line.
 """
@@ -63,10 +63,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
-import subprocess
 import time
 from pathlib import Path
 
@@ -79,8 +77,9 @@ from torch.distributions.normal import Normal
 from formation_np.evaluate import evaluate_policy
 from formation_np.vector import vector_env
 
-#: the learning curve's starts: random starts of this seed, this many (benchmarks/general_curve.py)
-CURVE_SEED, CURVE_STARTS = 1, 50
+sys.path.insert(0, str(Path(__file__).parent))
+from learning_curves import CURVE_STARTS_TEXT, curve_point, git_commit, write_json  # noqa: E402
+
 #: CleanRL's clip of the normalised observation and reward
 CLIP = 10.0
 
@@ -139,27 +138,10 @@ def policy_fn(agent: Agent, mean: np.ndarray, var: np.ndarray, eps: float):
     return policy
 
 
-def evaluate(agent: Agent, obs_norm, env_cfg, seed: int, k: int) -> dict:
-    """``evaluate --scenario random --seed S --episodes K``'s metrics for the agent: 40 s
-    rollouts from its k random starts (formation_np.evaluate.evaluate_policy)."""
+def frozen_policy(agent: Agent, obs_norm):
+    """:func:`policy_fn` with the observation statistics of this moment."""
     rms = obs_norm.obs_rms
-    return evaluate_policy(policy_fn(agent, rms.mean.copy(), rms.var.copy(), obs_norm.epsilon),
-                           "random", env=env_cfg, episodes=k, seed=seed)
-
-
-def git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, timeout=10).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def write_json(path: Path, data: dict) -> None:
-    """``data`` as indented JSON at ``path``, written atomically (a temporary file, then renamed)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    os.replace(tmp, path)
+    return policy_fn(agent, rms.mean.copy(), rms.var.copy(), obs_norm.epsilon)
 
 
 def main(argv=None) -> int:
@@ -179,7 +161,7 @@ def main(argv=None) -> int:
     ap.add_argument("--preset", default="horizon")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--curve-every", type=int, default=400_000,
-                    help=f"robot-steps between learning-curve evaluations ({CURVE_STARTS} starts, seed {CURVE_SEED})")
+                    help="robot-steps between learning-curve evaluations (benchmarks/learning_curves.py)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: the machine is shared)")
     ap.add_argument("--out", type=Path, default=None, help="write the results JSON here")
     args = ap.parse_args(argv)
@@ -187,6 +169,7 @@ def main(argv=None) -> int:
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be an integer >= 1, got {getattr(args, name)}")
 
+    commit = git_commit()                           # the code that runs (before later commits)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)          # the minibatch permutations
@@ -267,16 +250,14 @@ def main(argv=None) -> int:
         if it * batch >= next_curve or it == iterations:
             while next_curve <= it * batch:
                 next_curve += args.curve_every
-            e = evaluate(agent, obs_norm, base.config, seed=CURVE_SEED, k=CURVE_STARTS)
             recent = finished[-4 * n:]
-            point = {"robot_steps": it * batch, "seconds": time.perf_counter() - t_start,
-                     "train_return_per_robot": float(np.mean(recent)) if recent else None,
-                     "success_rate": e["success_rate"], "final_error_mean": e["final_error_mean"],
-                     "collision_rate": e["collision_rate"]}
+            point = curve_point(frozen_policy(agent, obs_norm), base.config, it * batch,
+                                seconds=time.perf_counter() - t_start,
+                                train_return_per_robot=float(np.mean(recent)) if recent else None)
             curve.append(point)
             print(json.dumps(point), flush=True)
     train_seconds = time.perf_counter() - t_start
-    final = evaluate(agent, obs_norm, base.config, seed=0, k=100)
+    final = evaluate_policy(frozen_policy(agent, obs_norm), "random", env=base.config, episodes=100, seed=0)
     out = {
         "what": "CleanRL's ppo_continuous_action, parameter sharing over the robots, vector_env(preset=%r)" % args.preset,
         "command": "benchmarks/ppo_baseline.py " + " ".join(argv if argv is not None else sys.argv[1:]),
@@ -285,10 +266,10 @@ def main(argv=None) -> int:
         "train_seconds": train_seconds, "env_seconds": env_seconds,
         "evaluation": {"starts": "formation_np.evaluate.evaluate_policy, random, seed 0, 100 starts, 40 s",
                        **final},
-        "curve_starts": f"formation_np.evaluate.evaluate_policy, random, seed {CURVE_SEED}, {CURVE_STARTS} starts, 40 s",
+        "curve_starts": CURVE_STARTS_TEXT,
         "curve": curve,
         "torch": torch.__version__, "numpy": np.__version__, "python": platform.python_version(),
-        "commit": git_commit(),
+        "commit": commit,
     }
     if args.out is not None:
         write_json(args.out, out)

@@ -118,14 +118,16 @@ def _progress_line(cfg, spec, loop: LoopState, rate: float) -> str:
 
 def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out_dir=None,
           resume: bool = False, progress=print, progress_every: float = 5.0,
-          save_replay="auto", init=None) -> TrainResult:
+          save_replay="auto", init=None, snapshots=None) -> TrainResult:
     """Train the learner ``cfg.learner``; see the module docstring. Returns a TrainResult.
 
     ``scenario`` is the task of a learner that takes one (default the paper's; the shared
     learner draws its own). ``save_replay``: "auto" | "always" | "never" (or True / False):
     whether ``resume.npz`` holds the replay buffer (needed for an exact resume; see the module
     docstring). ``init``: a training checkpoint (another run's ``best.npz`` or ``final.npz``)
-    whose networks the run starts from (see the module docstring). Raises
+    whose networks the run starts from (see the module docstring). ``snapshots``: a folder that
+    receives the policy of every periodic evaluation as ``snapshot_<transitions>.npz`` (a
+    learning curve evaluated later on other starts; it changes nothing in the run). Raises
     :class:`TrainingStopped` after SIGTERM or Ctrl-C (having saved ``resume.npz`` if it could)."""
     spec = learners.get(cfg.learner)
     scenario = paper_scenario() if scenario is None else scenario
@@ -138,6 +140,7 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
         raise ValueError("init starts a new run and resume continues one: give one of them")
     init_arrays = None if init is None else _init_arrays(init, cfg)
     rng = np.random.default_rng(seed)
+    snaps = cli.output_dir(snapshots, "snapshots") if snapshots is not None else None
     spec.check_bounds(cfg, scenario)
     env = spec.world(cfg, scenario, seed)
     with StopAtOnce():
@@ -147,7 +150,7 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
             lock = cli.FolderLock(out).acquire()
         try:
             return _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_every,
-                                 save_replay, rng, env, init_arrays)
+                                 save_replay, rng, env, init_arrays, snaps)
         finally:
             if lock is not None:
                 lock.release()
@@ -165,7 +168,7 @@ def _init_arrays(path, cfg: TrainConfig) -> dict:
 
 
 def _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_every, save_replay, rng, env,
-                  init_arrays=None):
+                  init_arrays=None, snaps=None):
     if out is not None:
         for tmp in [*out.glob(".*.tmp.npz"), *out.glob(".*.tmp.csv")]:   # left by a killed writer
             tmp.unlink()
@@ -184,14 +187,14 @@ def _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_eve
         agent.updates = 0                       # a new run: its counters start anew
     try:
         return _train_agent(spec, agent, cfg, scenario, seed, out, resume, progress,
-                            progress_every, save_replay, rng, env)
+                            progress_every, save_replay, rng, env, snaps)
     finally:
         if hasattr(agent, "close"):
             agent.close()           # a worker stops; the agent stays usable in this process
 
 
 def _train_agent(spec, agent, cfg, scenario, seed, out, resume, progress, progress_every,
-                 save_replay, rng, env):
+                 save_replay, rng, env, snaps=None):
     res = TrainResult(agent)
     buf = spec.replay(env, cfg)
     with_replay = replay_decision(save_replay, buf)
@@ -253,6 +256,10 @@ def _train_agent(spec, agent, cfg, scenario, seed, out, resume, progress, progre
                         if out is not None:
                             checkpoint.save(out / "best.npz", agent.arrays(), cfg,
                                             spec.meta(env, {"eval": ev, "seed": seed}))
+                    if snaps is not None:
+                        checkpoint.save(snaps / f"snapshot_{loop.transitions}.npz", agent.arrays(), cfg,
+                                        spec.meta(env, {"eval": ev, "seed": seed,
+                                                        "transitions": loop.transitions}))
                     save_resume()
                     progress(f"  eval @ {loop.transitions}: {evaluation.describe(ev)}"
                              + ("  <- best" if res.best is ev else ""))
