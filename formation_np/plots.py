@@ -100,6 +100,24 @@ def learning_curve(curves: dict, window: int = 1000, ylabel: str = "mean episode
     return fig
 
 
+def success_curves(curves: dict, title: str = "Success on the same random starts during training") -> Figure:
+    """Success rate against training robot-steps, one line per learner.
+
+    curves : {label: (robot_steps (K,), success_rate (K,) in [0, 1])}
+    """
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for k, (label, (steps, success)) in enumerate(curves.items()):
+        ax.plot(np.asarray(steps, float) / 1e6, success, marker="o", ms=3, color=_color(k), label=label)
+    ax.set_xlabel("robot-steps (millions)")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
 _SERIES = {"x": (0, "p", "x (m)"), "y": (1, "p", "y (m)"),
            "vx": (0, "vel", "velocity in x (m/s)"), "vy": (1, "vel", "velocity in y (m/s)")}
 

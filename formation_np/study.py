@@ -194,6 +194,72 @@ def _bounded(value, low, high, where: str):
     return value
 
 
+def learner_file(path, flag: str, evaluation: bool = True) -> dict:
+    """The JSON a ``benchmarks/`` learner writes (``ppo_baseline.py``, ``benchmarl_mappo.py``,
+    ``general_curve.py``), read and checked: a regular file of at most ``PPO_MAX_BYTES``; with
+    ``evaluation``, its 100-start evaluation (every number within ``PPO_EVALUATION``) and its
+    run (``PPO_RUN``); its ``curve``, if any, a list of points whose ``robot_steps`` is an
+    integer in ``PPO_RUN``'s range and whose rates lie in [0, 1]. ValueError naming ``flag``,
+    the file and the key otherwise. Returns the parsed object."""
+    where = f"{flag} {path}"
+    text = cli.read_regular_file(path, flag, PPO_MAX_BYTES)
+    try:
+        data = json.loads(text)
+    except ValueError as e:                     # (also an integer beyond Python's digit limit)
+        raise ValueError(f"{where} is not valid JSON ({e})") from None
+    except RecursionError:
+        raise ValueError(f"{where} is nested too deeply") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: not a benchmarks/ learner's result (it needs a JSON object)")
+    if evaluation:
+        if not isinstance(data.get("evaluation"), dict):
+            raise ValueError(f"{where}: not a benchmarks/ learner's result (it needs an object "
+                             "with an 'evaluation' object)")
+        ev = data["evaluation"]
+        if "success_rate" not in ev:
+            raise ValueError(f"{where}: 'evaluation' has no 'success_rate'")
+        for key in KEYS[:5] + QUALITY:
+            if ev.get(key) is not None or key == "success_rate":
+                _bounded(ev.get(key), *PPO_EVALUATION[key], f"{where}: evaluation.{key}")
+        for key, (low, high) in PPO_RUN.items():
+            if key not in data:
+                raise ValueError(f"{where}: no {key!r} (not a benchmarks/ learner's result)")
+            _bounded(data[key], low, high, f"{where}: {key}")
+        if not isinstance(data["robot_steps"], int):
+            raise ValueError(f"{where}: robot_steps must be an integer, got {data['robot_steps']!r}")
+    curve = data.get("curve", [])
+    if not isinstance(curve, list) or not all(isinstance(c, dict) for c in curve):
+        raise ValueError(f"{where}: 'curve' must be a list of objects")
+    if not evaluation and not curve:
+        raise ValueError(f"{where}: no 'curve' points (not a benchmarks/general_curve.py result)")
+    for i, c in enumerate(curve):
+        steps = c.get("robot_steps")
+        if not isinstance(steps, int) or isinstance(steps, bool):
+            raise ValueError(f"{where}: curve[{i}].robot_steps must be an integer, got {json.dumps(steps)[:60]}")
+        _bounded(steps, *PPO_RUN["robot_steps"], f"{where}: curve[{i}].robot_steps")
+        for key in ("success_rate", "collision_rate"):
+            if key in c or key == "success_rate":
+                _bounded(c.get(key), 0.0, 1.0, f"{where}: curve[{i}].{key}")
+    return data
+
+
+def learner_row(data: dict, label: str) -> dict:
+    """The random-starts row of a checked :func:`learner_file` (its evaluation: 100 random
+    starts, seed 0), named ``label`` with its budget."""
+    ev = data["evaluation"]
+    row = {f"random: {key}": float(ev[key]) for key in KEYS[:5] + QUALITY
+           if ev.get(key) is not None or key == "success_rate"}
+    row["success_rate"] = row["random: success_rate"]
+    steps, secs = data["robot_steps"], float(data["train_seconds"])
+    return {"section": "random", "condition": "unicycle, random starts", "robot": "unicycle",
+            "controller": f"{label} ({steps:,} robot-steps, {secs:.0f} s; {LEARNERS[label]})", **row}
+
+
+#: the off-the-shelf learners of ``benchmarks/``: {label: the script that writes its file}
+LEARNERS = {"PPO, parameter sharing": "benchmarks/ppo_baseline.py",
+            "MAPPO, BenchMARL": "benchmarks/benchmarl_mappo.py"}
+
+
 def ppo_row(path) -> dict:
     """The random-starts row of an off-the-shelf PPO run, read from the JSON that
     ``benchmarks/ppo_baseline.py`` writes (its evaluation: 100 random starts, seed 0).
@@ -201,40 +267,61 @@ def ppo_row(path) -> dict:
     The file must be a regular file of at most ``PPO_MAX_BYTES``; every number the row shows is
     checked against its bound (``PPO_EVALUATION``, ``PPO_RUN``); ValueError naming ``--ppo``,
     the file and the key otherwise."""
-    where = f"--ppo {path}"
-    text = cli.read_regular_file(path, "--ppo", PPO_MAX_BYTES)
-    try:
-        data = json.loads(text)
-    except ValueError as e:                     # (also an integer beyond Python's digit limit)
-        raise ValueError(f"{where} is not valid JSON ({e})") from None
-    except RecursionError:
-        raise ValueError(f"{where} is nested too deeply") from None
-    if not isinstance(data, dict) or not isinstance(data.get("evaluation"), dict):
-        raise ValueError(f"{where}: not a benchmarks/ppo_baseline.py result (it needs an object "
-                         "with an 'evaluation' object)")
-    ev = data["evaluation"]
-    if "success_rate" not in ev:
-        raise ValueError(f"{where}: 'evaluation' has no 'success_rate'")
-    row = {}
-    for key in KEYS[:5] + QUALITY:
-        if ev.get(key) is not None or key == "success_rate":
-            low, high = PPO_EVALUATION[key]
-            row[f"random: {key}"] = float(_bounded(ev.get(key), low, high, f"{where}: evaluation.{key}"))
-    row["success_rate"] = row["random: success_rate"]
-    for key, (low, high) in PPO_RUN.items():
-        if key not in data:
-            raise ValueError(f"{where}: no {key!r} (not a benchmarks/ppo_baseline.py result)")
-        _bounded(data[key], low, high, f"{where}: {key}")
-    if not isinstance(data["robot_steps"], int):
-        raise ValueError(f"{where}: robot_steps must be an integer, got {data['robot_steps']!r}")
-    steps, secs = data["robot_steps"], float(data["train_seconds"])
-    return {"section": "random", "condition": "unicycle, random starts", "robot": "unicycle",
-            "controller": f"PPO, parameter sharing ({steps:,} robot-steps, {secs:.0f} s; benchmarks/ppo_baseline.py)", **row}
+    return learner_row(learner_file(path, "--ppo"), "PPO, parameter sharing")
 
 
-def section_random(k: int, sc: Scenario, ppo: dict | None = None) -> tuple[list, list]:
+#: points of two learners' curves within this fraction of each other's robot-steps share a row
+CURVE_MATCH = 0.05
+
+
+def curve_rows(curves: dict) -> list:
+    """{learner: [points]} -> rows of one table: the points of every learner sorted by
+    robot-steps, a row for each group of points within ``CURVE_MATCH`` of the group's first
+    (its robot-steps label the row), one column pair (success, collisions) per learner; a
+    learner with no point in a row's group leaves its cells empty (its first point there if it
+    has two)."""
+    points = sorted((c["robot_steps"], name, c) for name, cs in curves.items() for c in cs)
+    rows = []
+    for steps, name, c in points:
+        if not rows or steps > rows[-1]["robot-steps"] * (1 + CURVE_MATCH):
+            rows.append({"robot-steps": steps})
+        row = rows[-1]
+        if f"{name}: success" not in row:
+            row[f"{name}: success"] = c["success_rate"]
+            row[f"{name}: collisions"] = c.get("collision_rate")
+    for row in rows:
+        row["robot-steps"] = f"{row['robot-steps']:,}"
+    return rows
+
+
+def section_curves(curves: dict, starts: str, out: Path) -> tuple[list, list]:
+    """The learning curves of ``general`` and the off-the-shelf learners on the same starts
+    ({label: [points]}, each point's policy on the curve starts ``starts``); draws
+    OUT/study_curves.png."""
+    import matplotlib.pyplot as plt
+
+    from formation_np import plots
+    fig = plots.success_curves({name: ([c["robot_steps"] for c in cs], [c["success_rate"] for c in cs])
+                                for name, cs in curves.items()})
+    cli.save_figure(fig, out / "study_curves.png", dpi=100)
+    plt.close(fig)
+    cols = ["robot-steps"] + [f"{name}: {what}" for name in curves for what in ("success", "collisions")]
+    md = ["## Learning curves on the same starts: `general` and off-the-shelf learners", "",
+          f"Each learner's policy of the moment, on {starts} (not the 100 starts of the tables "
+          "above; success as there). A robot-step is one robot's control step (a transition "
+          "of the shared learner, a sub-environment step of PPO, a quarter of a frame of the "
+          "4-robot BenchMARL task). `general`: a new run of the preset (`benchmarks/general_curve.py`: "
+          "its policy at every periodic evaluation, not the shipped file); PPO and MAPPO: "
+          "the scripts of the rows above. A row joins the points within "
+          f"{CURVE_MATCH:.0%} of its robot-steps; — : no point there. Plot: `study_curves.png`.", "",
+          table(curve_rows(curves), cols), ""]
+    return md, []
+
+
+def section_random(k: int, sc: Scenario, learners=()) -> tuple[list, list]:
     """a, b: the paper's start and k random starts (seed 0), both robot models, with the quality
-    metrics of the random starts; ``ppo``: an off-the-shelf learner's row (:func:`ppo_row`)."""
+    metrics of the random starts; ``learners``: the off-the-shelf learners' rows
+    (:func:`learner_row`), after the unicycle's controllers."""
     rows = []
     for robot in ("unicycle", "point"):
         p, th = random_starts(np.random.default_rng(0), k, sc, reference_env(robot))
@@ -245,8 +332,8 @@ def section_random(k: int, sc: Scenario, ppo: dict | None = None) -> tuple[list,
                     "success_rate": b["success_rate"], **{f"random: {c}": b[c] for c in KEYS[:5] + QUALITY}}
         rows += _measure_all(controllers(robot), {"section": "random", "condition": f"{robot}, random starts",
                                                   "robot": robot}, measure)
-        if ppo is not None and robot == "unicycle":
-            rows.append(ppo)
+        if robot == "unicycle":
+            rows += list(learners)
     cols = (["robot", "controller", "paper: final error max", "paper: min pair"]
             + [f"random: {c}" for c in KEYS[:5] + QUALITY])
     md = ["## a, b. The paper's start and random starts", "",
@@ -549,10 +636,12 @@ def closing_notes(rows: list) -> list:
     return lines
 
 
-def output_files(out: Path) -> list:
-    """Every file the study writes into ``out`` (study.md, its figures)."""
+def output_files(out: Path, curves: bool = False) -> list:
+    """Every file the study writes into ``out`` (study.md, its figures; with ``curves`` the
+    learning curves' plot)."""
     return [out / "study.md", out / "study_noise.png", out / "study_gamma.png",
-            *(out / f"study_shape_{name}.png" for name in SHAPES + NEW_SHAPES)]
+            *(out / f"study_shape_{name}.png" for name in SHAPES + NEW_SHAPES),
+            *([out / "study_curves.png"] if curves else [])]
 
 
 def export_files(runs: Path) -> list:
@@ -577,7 +666,13 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=cli.int_in(1, 64), default=2, help="trainings at once with --train (1 .. 64)")
     ap.add_argument("--ppo", type=cli.nonempty, default=None, metavar="FILE",
                     help="the JSON of benchmarks/ppo_baseline.py: an off-the-shelf PPO row in the "
-                         "random-starts table (its own 100 starts are this study's, seed 0)")
+                         "random-starts table (its own 100 starts are this study's, seed 0) and its "
+                         "learning curve")
+    ap.add_argument("--benchmarl", type=cli.nonempty, default=None, metavar="FILE",
+                    help="the JSON of benchmarks/benchmarl_mappo.py: BenchMARL's MAPPO row and curve")
+    ap.add_argument("--general-curve", type=cli.nonempty, default=None, metavar="FILE",
+                    help="the JSON of benchmarks/general_curve.py: the general preset's learning "
+                         "curve on the same starts as the learners' curves")
     args = ap.parse_args(argv)
     cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
 
@@ -596,7 +691,18 @@ def main(argv=None) -> int:
         what = "is not a folder" if runs.exists() else "does not exist"
         print(f"note: {runs} {what}: the learned rows of the shape and discount tables are left "
               "out (--train makes them)", file=sys.stderr)
-    for f in output_files(out):                  # refused now, not after minutes of rollouts
+    # the learners' files, read first: a bad file fails before the work
+    files = {"general": (args.general_curve, "--general-curve", None),
+             "PPO": (args.ppo, "--ppo", "PPO, parameter sharing"),
+             "MAPPO": (args.benchmarl, "--benchmarl", "MAPPO, BenchMARL")}
+    learned = {name: learner_file(path, flag, evaluation=label is not None)
+               for name, (path, flag, label) in files.items() if path is not None}
+    extra_rows = [learner_row(learned[name], files[name][2]) for name in ("PPO", "MAPPO") if name in learned]
+    curves = {name: data["curve"] for name, data in learned.items() if data.get("curve")}
+    starts = {data.get("curve_starts") for data in learned.values() if data.get("curve")}
+    if len(starts) > 1:
+        raise ValueError(f"the learning curves were measured on different starts: {sorted(map(str, starts))}"[:400])
+    for f in output_files(out, bool(curves)):    # refused now, not after minutes of rollouts
         cli.check_writable_target(f, "--out")
     k = 20 if args.quick else 100
     # memory: the largest batch the study runs is k starts of its largest formation, 40 s at
@@ -618,7 +724,6 @@ def main(argv=None) -> int:
           f"every world alike. A policy marked '{NOT_SHIPPED}' has no file in "
           "`formation_np/weights` yet.", ""]
     rows = []
-    ppo = ppo_row(args.ppo) if args.ppo is not None else None   # read first: a bad file fails before the work
     # f: other N and shapes, and the discount question: training runs (first: their run folders
     # are checked before any training, and a refusal comes before the rollouts)
     shape_variants = {name: ["--scenario", str(SCENARIO_DIR / f"{name}.json")] for name in SHAPES}
@@ -631,13 +736,14 @@ def main(argv=None) -> int:
         for transitions, folder, variants in batches:
             run_all("unicycle", [0], transitions, args.jobs, folder, variants)
         export_runs(full, runs)
-    for section in (lambda: section_random(k, sc, ppo), lambda: section_noise(k, sc, out),
+    for section in (lambda: section_random(k, sc, extra_rows), lambda: section_noise(k, sc, out),
                     lambda: section_moving(k), lambda: section_links(k, sc)):
         lines, r = section()
         md += lines
         rows += r
     for section in (lambda: section_shapes(k, runs, out), lambda: section_hard(sc),
-                    lambda: section_gamma(k, sc, runs, out)):
+                    lambda: section_gamma(k, sc, runs, out),
+                    *([lambda: section_curves(curves, next(iter(starts)), out)] if curves else [])):
         lines, r = section()
         md += lines
         rows += r
