@@ -271,7 +271,7 @@ def ppo_row(path) -> dict:
 
 
 #: points of two learners' curves within this fraction of each other's robot-steps share a row
-CURVE_MATCH = 0.05
+CURVE_MATCH = 0.10
 
 
 def curve_rows(curves: dict) -> list:
