@@ -33,11 +33,15 @@ How the episode ends, exactly as the training loop (``formation_np.train``) trea
   robot's own state is not terminal; train.py bootstraps it);
 * after that step ``agents`` is empty, as PettingZoo requires; call ``reset`` again.
 
-Spaces (gymnasium ``Box``, float32): actions [-1, 1]^2 (the policy output: the acceleration of
-Eq. (1) in units of ``a_max``, or with ``action="velocity"`` a velocity set-point in units of
-v_max; in the frame of the robot's reference estimate; values outside are clipped by the
-world); observations of length O, the table in ``formation_np.env``, unbounded except the own
-velocity state q (|q_k| <= v_max, m/s, limit (17)) and the unicycle's cos / sin heading entries.
+Spaces (gymnasium ``Box``, float32): actions [-1, 1]^2, the policy output in the frame of the
+robot's reference estimate (values outside are clipped by the world): in the ``horizon`` and
+``general`` worlds (``action="velocity"``) a velocity set-point in units of v_max, in the
+``unicycle``, ``paper`` and ``point`` worlds the acceleration of Eq. (1) in units of
+``a_max``. Observations of length O, the table in ``formation_np.env``, with finite bounds
+the world guarantees (:func:`formation_np.vector.observation_bounds`): velocities from v_max
+and the turn-rate limit (m/s), the heading's cos / sin within +-1, the mask within [0, 1],
+positions from the farthest start and the time limit (kilometres: the world has no walls).
+Sampling a space never gives NaN.
 ``infos[agent]``: "nearest" (m, distance to the nearest other robot), "error" (m, Euclidean
 distance to the desired position of Eq. (15)), "collided" (bool).
 ``state()``: the joint observation (N O,) float32, for centralised critics (MAPPO, QMIX).
@@ -120,7 +124,7 @@ class FormationParallelEnv(ParallelEnv):
         self._rng = None
         self.metadata = {**self.metadata, "render_fps": max(1, round(min(1.0 / config.dt, 1000.0)))}
         # one space object per agent, as PettingZoo's API test asks (seeding a space sticks)
-        low, high = observation_bounds(self.world.obs_slices(), self.scenario.v_max)
+        low, high = observation_bounds(self.world)
         self._obs_spaces = {a: gymnasium.spaces.Box(low, high, dtype=np.float32)
                             for a in self.possible_agents}
         self._act_spaces = {a: gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
@@ -131,13 +135,15 @@ class FormationParallelEnv(ParallelEnv):
 
     # ---- spaces ---------------------------------------------------------------------------
     def observation_space(self, agent):
-        """The Box of one robot's observation, (O,) float32 (table in ``formation_np.env``)."""
+        """The Box of one robot's observation, (O,) float32 (table in ``formation_np.env``),
+        bounded as :func:`formation_np.vector.observation_bounds` says (finite everywhere)."""
         return self._obs_spaces[self._agent(agent)]
 
     def action_space(self, agent):
-        """The Box of one robot's action, [-1, 1]^2 float32: the acceleration of Eq. (1) in units
-        of a_max, or in a world with ``action="velocity"`` (the ``horizon`` preset) a velocity
-        set-point in units of v_max; in the frame of the robot's reference estimate."""
+        """The Box of one robot's action, [-1, 1]^2 float32, in the frame of the robot's
+        reference estimate: in a world with ``action="velocity"`` (the ``horizon`` and
+        ``general`` presets) a velocity set-point in units of v_max, otherwise (``unicycle``,
+        ``paper``, ``point``) the acceleration of Eq. (1) in units of a_max."""
         return self._act_spaces[self._agent(agent)]
 
     def state(self) -> np.ndarray:

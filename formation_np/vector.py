@@ -10,8 +10,11 @@ counts differ: ``vector_env``'s argument ``num_envs`` is W, the *worlds*; the re
 environment's ``num_envs`` attribute is W N, the *robots* (Gymnasium's sub-environments).
 
 An action is two numbers in [-1, 1] in the frame of the robot's reference estimate: in the
-``horizon`` world (the default) a velocity set-point in units of v_max, in the ``unicycle``,
-``paper`` and ``point`` worlds the acceleration of Eq. (1) in units of a_max.
+``horizon`` world (the default) and the ``general`` one a velocity set-point in units of v_max,
+in the ``unicycle``, ``paper`` and ``point`` worlds the acceleration of Eq. (1) in units of
+a_max. The observation space's bounds are finite, those the world guarantees
+(:func:`observation_bounds`: velocities from v_max, positions from the farthest start and the
+time limit), so sampling it never gives NaN.
 
 A training-loop skeleton, after ``pip install -e '.[gymnasium]'``::
 
@@ -240,19 +243,60 @@ def start_state(options: dict, scenario: Scenario, worlds: int | None = None):
     return p, th
 
 
-def observation_bounds(slices: dict, v_max: float):
-    """Low and high (O,) float32 of one robot's observation, from ``slices`` (name -> slice, the
-    world's own: ``FormationEnv.obs_slices()``, the function that builds the observation, so
-    the space has the observation's width whatever ``k_nearest`` or the observation kind):
-    -inf..inf except the own velocity state q (each component within +-v_max, since
-    |q| <= v_max, limit (17)) and the unicycle's cos, sin of its heading (within +-1)."""
-    O = max(s.stop for s in slices.values())
-    high = np.full(O, np.inf, np.float32)
-    if "q" in slices:                   # (EnvConfig.own_state=False leaves it out)
-        high[slices["q"]] = v_max
-    if "heading" in slices:
-        high[slices["heading"]] = 1.0
-    return -high, high
+def robot_speed(config: EnvConfig, v_max: float) -> float:
+    """S, m/s: the largest speed of a robot's tracked point (its actual velocity, the "vel" and
+    "rel_vel" entries). The point robot: |q| <= v_max (17). The unicycle's off-axle point
+    moves with J(theta) (v, w), |v| <= v_max (17), |w| <= w_max (18): at most
+    sqrt(v_max^2 + (d w_max)^2), d the off-axle distance (formation_np.kinematics)."""
+    if config.robot == "unicycle":
+        return float(np.hypot(v_max, config.off_axle * config.w_max))
+    return float(v_max)
+
+
+def observation_bounds(world: FormationEnv):
+    """Low and high (O,) float32 of one robot's observation in ``world`` (a FormationEnv; its
+    ``obs_slices()`` give the layout, so the space has the observation's width whatever
+    ``k_nearest``, the observation kind or ``own_state``). Every bound is finite and one the
+    world guarantees (sampling the space never gives NaN), per component:
+
+    - "q", the own velocity state: +-v_max (|q| <= v_max, limit (17));
+    - "vel", the own actual velocity: +-S, S = :func:`robot_speed`; "rel_vel": +-2 S for
+      v_j - v_i, +-S for ``neighbour_velocity="absolute"``;
+    - "heading" (cos, sin): +-1; "mask": [0, 1];
+    - "ref_vel", the desired point's velocity: +-(|v_xy| + |omega| max_i |f_i|) of the
+      scenario's reference velocity (vx, vy, omega) and offsets f_i (m/s);
+    - positions ("error", "rel_pos", "pos"; m): the world has no walls, so a position is
+      bounded only by where an episode can start and how far a robot moves in it. Every start
+      has its coordinates within +-P0 = max(MAX_COORD, w) (the adapters refuse explicit starts
+      beyond ``MAX_COORD``, 10 km; random starts lie in the box [-w, w]^2 of
+      :func:`formation_np.scenario.start_box`), and in the T = ``episode_steps`` steps of an
+      episode a robot moves at most S T dt: |p| <= P = sqrt(2) P0 + S T dt. The estimates start
+      at the reference (within MAX_COORD) or at the robots' own positions, mix as convex
+      combinations and move with the reference, so a desired point p^d = c + R f has
+      |p^d| <= D = sqrt(2) P0 + |v_xy| T dt + max|f|. The observation turns these vectors
+      into the robot's frame, so each component is bounded by the vector's length: "rel_pos"
+      +-2 P, "error" (p^d - p) and "pos" (p - c) +-(P + D). These bounds are loose
+      (kilometres): they say what cannot happen, not where a robot usually is (metres)."""
+    cfg, sc = world.config, world.scenario
+    slices = world.obs_slices()
+    S = robot_speed(cfg, sc.v_max)
+    T = cfg.episode_steps * cfg.dt                          # the longest episode, s
+    v = np.asarray(sc.reference_velocity, float)
+    f = float(np.abs(sc.offsets).max(initial=0.0)) * np.sqrt(2.0)      # max |f_i|
+    P0 = max(MAX_COORD, float(world.start_half_width))
+    P = np.sqrt(2.0) * P0 + S * T
+    D = np.sqrt(2.0) * P0 + float(np.hypot(v[0], v[1])) * T + f
+    bound = {"q": sc.v_max, "vel": S, "heading": 1.0, "mask": 1.0,
+             "rel_vel": S if getattr(cfg, "neighbour_velocity", "relative") == "absolute" else 2 * S,
+             "ref_vel": float(np.hypot(v[0], v[1])) + abs(float(v[2])) * f,
+             "rel_pos": 2 * P, "error": P + D, "pos": P + D}
+    O = max(sl.stop for sl in slices.values())
+    high = np.full(O, np.nan, np.float32)
+    low = np.full(O, np.nan, np.float32)
+    for name, sl in slices.items():
+        high[sl] = bound[name]                               # (a new entry without a bound: KeyError)
+        low[sl] = 0.0 if name == "mask" else -bound[name]
+    return low, high
 
 
 def step_memory(worlds: int, n_agents: int, config: EnvConfig) -> int:
@@ -317,7 +361,7 @@ class FormationVectorEnv(VectorEnv):
         self.num_worlds, self.n_agents = W, N
         self.num_envs = W * N
         self.max_steps = self.config.episode_steps
-        low, high = observation_bounds(self.world.obs_slices(), self.scenario.v_max)
+        low, high = observation_bounds(self.world)
         self.single_observation_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
         self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

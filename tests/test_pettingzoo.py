@@ -53,7 +53,7 @@ def test_spaces_and_observations_agree(pz):
         assert act.shape == (2,) and act.dtype == np.float32
         assert np.all(act.low == -1) and np.all(act.high == 1)
         assert ob.shape == (env.world.obs_dim,) and ob.dtype == np.float32
-        assert np.isinf(ob.high).any() and np.isfinite(ob.high).any()   # bounded where bounds exist
+        assert np.isfinite(ob.low).all() and np.isfinite(ob.high).all()  # tests/test_adapter_bounds.py
     rng = np.random.default_rng(0)
     while env.agents:
         for a in env.agents:
