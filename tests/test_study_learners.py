@@ -6,6 +6,7 @@ import pytest
 
 from formation_np import study
 from formation_np.study import curve_rows, learner_file, learner_row, main, section_curves
+from test_study import no_work  # noqa: F401  (the fixture: the study's first work raises)
 
 STARTS = "formation_np.evaluate.evaluate_policy, random, seed 1, 50 starts, 40 s"
 
@@ -75,17 +76,6 @@ def test_a_bad_curve_is_refused_naming_flag_file_and_key(tmp_path, curve, needle
 def test_a_general_curve_file_needs_points(tmp_path):
     with pytest.raises(ValueError, match="--general-curve .*no 'curve' points"):
         learner_file(learner(tmp_path, "g.json", [], evaluation=False), "--general-curve", evaluation=False)
-
-
-class _NoWork(Exception):
-    pass
-
-
-@pytest.fixture
-def no_work(monkeypatch):
-    def first(*a, **k):
-        raise _NoWork
-    monkeypatch.setattr(study, "section_random", first)
 
 
 def test_curves_on_different_starts_are_refused_before_the_work(tmp_path, refused, no_work):
