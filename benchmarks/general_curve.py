@@ -1,6 +1,7 @@
 """The ``general`` preset's learning curve on the PPO baseline's curve starts.
 
     nice -n 10 python benchmarks/general_curve.py --snapshots DIR [--seed 0] [--set FIELD=VALUE ...] [--out benchmarks/general_curve.json]
+    nice -n 10 python benchmarks/general_curve.py --snapshots DIR --resume [--set ...] [--out ...]
     python benchmarks/general_curve.py --snapshots DIR --evaluate-only [--out ...]
 
 Trains the ``general`` preset (``formation_np.train.train`` with its ``snapshots`` folder: the
@@ -12,8 +13,10 @@ the logs, go to ``DIR`` too), then evaluates every snapshot exactly as
 the square of the paper; success: every robot within 0.1 m at 40 s, no pair ever below
 0.4 m), each snapshot in its own checkpoint's world. ``--set`` takes the overrides of
 ``python -m formation_np.train --set`` (e.g. ``--set env.own_state=false``), so the curve
-follows a changed preset; ``--evaluate-only`` skips the training and evaluates the snapshots
-already in ``DIR`` (e.g. a run made elsewhere). A robot-transition of the shared learner is a
+follows a changed preset; ``--resume`` continues a run stopped by SIGTERM or Ctrl-C from
+``DIR/resume.npz`` (the same ``--set``; snapshots go on being saved); ``--evaluate-only``
+skips the training and evaluates the snapshots already in ``DIR`` (e.g. a run made
+elsewhere, or one stopped early). A robot-transition of the shared learner is a
 robot-step, the unit of the PPO curve (``figures/study.md`` puts the two side by side).
 
 Writes the curve as JSON (``--out``): ``{"what", "command", "settings", "curve_starts",
@@ -53,9 +56,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=cli.seed, default=0)
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="a preset field changed, as python -m formation_np.train --set")
+    ap.add_argument("--resume", action="store_true", help="continue the run in DIR from its resume.npz")
     ap.add_argument("--evaluate-only", action="store_true", help="evaluate the snapshots already in DIR")
     ap.add_argument("--out", type=Path, default=None, help="write the curve JSON here")
     args = ap.parse_args(argv)
+    if args.resume and args.evaluate_only:
+        raise ValueError("--resume trains and --evaluate-only does not: give one of them")
     folder = Path(args.snapshots)
     t0 = time.perf_counter()
     if args.evaluate_only:
@@ -64,7 +70,7 @@ def main(argv=None) -> int:
     else:
         cfg, scenario = build_config(argparse.Namespace(preset="general", scenario="paper", transitions=None,
                                                         no_estimation=False, set=args.set))
-        train(cfg, scenario, seed=args.seed, out_dir=folder, snapshots=folder)
+        train(cfg, scenario, seed=args.seed, out_dir=folder, resume=args.resume, snapshots=folder)
     train_seconds = time.perf_counter() - t0
     curve = []
     for steps, path in snapshots(folder):
@@ -73,7 +79,7 @@ def main(argv=None) -> int:
         print(json.dumps(curve[-1]), flush=True)
     out = {"what": "the general preset (formation_np.train), its policy at every periodic evaluation",
            "command": "benchmarks/general_curve.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-           "settings": {"preset": "general", "seed": args.seed, "set": args.set},
+           "settings": {"preset": "general", "seed": args.seed, "set": args.set, "resume": args.resume},
            "train_seconds": None if args.evaluate_only else train_seconds,
            "curve_starts": CURVE_STARTS_TEXT,
            "curve": curve, "commit": git_commit()}
