@@ -309,11 +309,13 @@ def section_curves(curves: dict, starts: str, out: Path) -> tuple[list, list]:
     md = ["## Learning curves on the same starts: `general` and off-the-shelf learners", "",
           f"Each learner's policy of the moment, on {starts} (not the 100 starts of the tables "
           "above; success as there). A robot-step is one robot's control step (a transition "
-          "of the shared learner, a sub-environment step of PPO, a quarter of a frame of the "
-          "4-robot BenchMARL task). `general`: a new run of the preset (`benchmarks/general_curve.py`: "
+          "of the shared learner, a sub-environment step of PPO; a frame of the 4-robot "
+          "BenchMARL task is 4). `general`: a new run of the preset (`benchmarks/general_curve.py`: "
           "its policy at every periodic evaluation, not the shipped file); PPO and MAPPO: "
           "the scripts of the rows above. A row joins the points within "
-          f"{CURVE_MATCH:.0%} of its robot-steps; — : no point there. Plot: `study_curves.png`.", "",
+          f"{CURVE_MATCH:.0%} of its robot-steps; — : no point there. Last points: "
+          + ", ".join(f"{name} {max(c['robot_steps'] for c in cs):,}" for name, cs in curves.items())
+          + " robot-steps. Plot: `study_curves.png`.", "",
           table(curve_rows(curves), cols), ""]
     return md, []
 
