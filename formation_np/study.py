@@ -1,6 +1,7 @@
 """Beyond the paper: the learned policy against classical controllers, and how each holds up.
 
-``python -m formation_np.study [--quick] [--out figures] [--train] [--jobs 2]``
+``python -m formation_np.study [--quick] [--out figures] [--train] [--jobs 2] [--ppo FILE]
+[--benchmarl FILE] [--general-curve FILE]``
 
 Writes ``OUT/study.md`` (the tables) and ``OUT/study_*.png``. Controllers (:func:`controllers`):
 the shipped learned policies (gamma = 0.001, the paper's recipe, for each robot model; the
@@ -28,6 +29,13 @@ With a moving reference (d) the baselines get the desired point's velocity as fe
 (:class:`~formation_np.baselines.ReferenceFeedForward`), and rows without it show the lag it
 removes. The closing notes ("Where a classical controller wins") are computed from the rows
 (:func:`closing_notes`), not written by hand.
+
+Off-the-shelf learners, from the JSON files their ``benchmarks/`` scripts write (read and
+checked before any work, :func:`learner_file`): ``--ppo`` (``ppo_baseline.py``, CleanRL's PPO)
+and ``--benchmarl`` (``benchmarl_mappo.py``, BenchMARL's MAPPO) each add a row to the
+random-starts table (their own evaluation on its 100 starts, seed 0); with any of them or
+``--general-curve`` (``general_curve.py``, a run of the ``general`` preset) the learning curves
+on one shared set of starts get their section (:func:`section_curves`, ``OUT/study_curves.png``).
 """
 from __future__ import annotations
 
