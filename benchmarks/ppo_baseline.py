@@ -7,7 +7,7 @@ package never imports it. Make one outside the repository, with the CPU build of
 (the default index's Linux wheel pulls the CUDA libraries, several GB)::
 
     python3 -m venv torch-venv
-    torch-venv/bin/pip install torch==2.13.0 --index-url <PyTorch's CPU wheel index>   # "CPU" on pytorch.org's install selector
+    torch-venv/bin/pip install torch==2.13.0 --index-url <PyTorch's CPU wheel index>   # "CPU" in PyTorch's install selector
     torch-venv/bin/pip install numpy gymnasium==1.4.0
     torch-venv/bin/pip install -e .          # or run with PYTHONPATH set to the repository
 
