@@ -284,19 +284,18 @@ CURVE_MATCH = 0.10
 
 def curve_rows(curves: dict) -> list:
     """{learner: [points]} -> rows of one table: the points of every learner sorted by
-    robot-steps, a row for each group of points within ``CURVE_MATCH`` of the group's first
-    (its robot-steps label the row), one column pair (success, collisions) per learner; a
-    learner with no point in a row's group leaves its cells empty (its first point there if it
-    has two)."""
+    robot-steps, one column pair (success, collisions) per learner, every point in a row of
+    its own learner's: a point joins the last row if it lies within ``CURVE_MATCH`` of that
+    row's first point (whose robot-steps label the row) and its learner has no point there
+    yet, else it starts a row. A learner with no point in a row leaves its cells empty."""
     points = sorted((c["robot_steps"], name, c) for name, cs in curves.items() for c in cs)
     rows = []
     for steps, name, c in points:
-        if not rows or steps > rows[-1]["robot-steps"] * (1 + CURVE_MATCH):
+        if (not rows or steps > rows[-1]["robot-steps"] * (1 + CURVE_MATCH)
+                or f"{name}: success" in rows[-1]):
             rows.append({"robot-steps": steps})
-        row = rows[-1]
-        if f"{name}: success" not in row:
-            row[f"{name}: success"] = c["success_rate"]
-            row[f"{name}: collisions"] = c.get("collision_rate")
+        rows[-1][f"{name}: success"] = c["success_rate"]
+        rows[-1][f"{name}: collisions"] = c.get("collision_rate")
     for row in rows:
         row["robot-steps"] = f"{row['robot-steps']:,}"
     return rows
@@ -315,8 +314,8 @@ def section_curves(curves: dict, starts: str, out: Path) -> tuple[list, list]:
     plt.close(fig)
     cols = ["robot-steps"] + [f"{name}: {what}" for name in curves for what in ("success", "collisions")]
     md = ["## Learning curves on the same starts: `general` and off-the-shelf learners", "",
-          f"Each learner's policy of the moment, on {starts} (not the 100 starts of the tables "
-          "above; success as there). A robot-step is one robot's control step (a transition "
+          f"Each learner's policy of the moment, all on the same starts ({starts}; not the 100 "
+          "starts of the tables above; success as there). A robot-step is one robot's control step (a transition "
           "of the shared learner, a sub-environment step of PPO; a frame of the 4-robot "
           "BenchMARL task is 4). `general`: a new run of the preset (`benchmarks/general_curve.py`: "
           "its policy at every periodic evaluation, not the shipped file); PPO and MAPPO: "

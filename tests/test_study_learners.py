@@ -36,6 +36,14 @@ def test_curve_rows_join_points_within_ten_percent_and_keep_the_others_apart():
     assert "general: success" not in rows[2] and rows[2]["PPO: success"] == 0.6
 
 
+def test_curve_rows_keep_every_point_of_a_dense_curve():
+    """Points 400k apart at 4M lie within 10 % of each other: each still gets its own row."""
+    ppo = [pt(400_000 * i, 0.01 * i) for i in range(1, 16)]
+    rows = curve_rows({"PPO": ppo, "general": [pt(4_000_100, 0.9)]})
+    assert [r["PPO: success"] for r in rows] == [c["success_rate"] for c in ppo]
+    assert rows[9]["robot-steps"] == "4,000,000" and rows[9]["general: success"] == 0.9
+
+
 def test_curve_rows_a_12_percent_gap_is_two_rows():
     rows = curve_rows({"a": [pt(100_000, 0.1)], "b": [pt(112_000, 0.2)]})
     assert len(rows) == 2
