@@ -90,7 +90,9 @@ def parallel_env(scenario=None, robot: str | None = None, max_steps: int | None 
     preset : the world of this training preset (``formation_np.config.PRESETS``): "unicycle"
         (default) and "paper" are the paper's world, reward (16) with collisions that end the
         episode; "horizon" the velocity action, progress reward and non-terminal collisions
-        (the well-posed task for a long-horizon learner); "point" the double integrator
+        (the well-posed task for a long-horizon learner); "general" that world with the
+        "local" observation of the shared policy and the literal collision rule (one formation
+        here, not the preset's task distribution); "point" (and "smoke") the double integrator
     **env_settings : any other ``EnvConfig`` field by name, overriding the preset's and
         validated by ``EnvConfig`` (e.g. ``a_max=3.0, collision_ends_episode=False``)
     """

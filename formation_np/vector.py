@@ -322,7 +322,9 @@ def vector_env(num_envs: int, preset: str = "horizon", scenario=None, robot: str
         environment has ``num_envs`` = W N sub-environments, one per robot
     preset : the world of this training preset (``formation_np.config.PRESETS``): "horizon"
         (default: the well-posed task for a learner with a long horizon), "unicycle" / "paper"
-        (the paper's world), "point"
+        (the paper's world), "point", "general" (the ``horizon`` world with the "local"
+        observation of the shared policy and the literal collision rule; one formation here,
+        not the preset's task distribution), "smoke" (the point robot, for tests)
     scenario : a scenario JSON path or a :class:`formation_np.scenario.Scenario`; default the
         paper's task (4 robots, the square of Fig. 2)
     robot : "unicycle" or "point"; default the preset's
