@@ -131,4 +131,4 @@ def test_the_study_writes_only_through_the_safe_writer():
     src = inspect.getsource(study)
     for raw in (".savefig(", ".write_text(", "copyfile(", "open("):
         assert raw not in src, raw
-    assert src.count("cli.save_figure(") == 3 and src.count("cli.write_atomic(") == 2
+    assert src.count("cli.save_figure(") == 4 and src.count("cli.write_atomic(") == 2   # 4: study_curves.png
