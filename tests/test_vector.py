@@ -205,7 +205,11 @@ def test_normalize_observation_accepts_other_k_nearest(vec):
     env = gymnasium.wrappers.vector.NormalizeObservation(vec.vector_env(2, preset="general", k_nearest=5))
     obs, _ = env.reset(seed=0)
     obs, *_ = env.step(np.zeros((env.num_envs, 2), np.float32))
-    assert obs.shape == (env.num_envs, 35)
+    from formation_np.config import preset
+    from formation_np.observation import observation_slices
+    g = preset("general").env
+    width = max(s.stop for s in observation_slices(4, "nearest", g.robot, 5, g.own_state).values())
+    assert obs.shape == (env.num_envs, width) and width > 20    # five neighbours' slots, not three
 
 
 def test_gymnasium_vector_wrappers_accept_it(vec):
