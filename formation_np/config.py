@@ -695,6 +695,13 @@ PRESETS = {
                          hidden=(16, 16), eval_every=1_000, eval_random_starts=2, buffer_size=10_000,
                          env=EnvConfig(robot="point", random_headings=False)),
 }
+# the second stage of a curriculum over team size (Long et al. 2018): the general preset's
+# world with teams of 12, 16 and 24 robots beside the 3-8, three updates a vector step (each
+# step holds 340 robot-transitions), less exploration; trained from a general checkpoint
+# (``--init``: from scratch these crowds drown the small teams' learning, figures/general.md)
+PRESETS["swarm"] = PRESETS["general"].replace(
+    total_transitions=2_000_000, updates_per_step=3, noise_start=0.2, noise_decay=1_000_000,
+    tasks={"large_sizes": (12, 16, 24)})
 DEFAULT_PRESET = "unicycle"
 
 

@@ -366,8 +366,9 @@ def print_report(d: dict, as_json: bool) -> None:
 
 #: the policies shipped in ``formation_np/weights``: "unicycle" and "point" (gamma = 0.001, the
 #: paper's recipe), "horizon" (the ``horizon`` preset, gamma = 0.9), "general" (the ``general``
-#: preset: one shared policy for any formation and any N, formation_np.shared)
-SHIPPED = ("unicycle", "point", "horizon", "general")
+#: preset: one shared policy for any formation and any N, formation_np.shared), "swarm" (the
+#: ``swarm`` preset trained on from a general checkpoint: teams of 12-24 besides the 3-8)
+SHIPPED = ("unicycle", "point", "horizon", "general", "swarm")
 
 
 def shipped_checkpoint(name: str) -> Path:
@@ -424,14 +425,19 @@ def outside_training(tasks, scenario: Scenario) -> str | None:
     (:class:`formation_np.config.TaskConfig`, saved in a shared policy's checkpoint): its N
     outside [n_min, n_max], or the smallest distance between two targets outside the trained
     spacing (or, trained on the paper's square alone, ``tasks.formation="paper"``, any other
-    formation: the same four offsets in any order, within 1 mm); None if it lies inside."""
+    formation: the same four offsets in any order, within 1 mm); None if it lies inside. The
+    sizes are n_min..n_max and ``large_sizes`` (spacing ``large_spacing``), as
+    :meth:`formation_np.config.TaskConfig.formation_kinds` draws them."""
     n = scenario.n_agents
     f = scenario.offsets
     gap = float(min(np.linalg.norm(f[i] - f[j]) for i in range(n) for j in range(i + 1, n)))
-    lo, hi = tasks.spacing[0] / 100, tasks.spacing[1] / 100                 # cm -> m
+    big = tuple(getattr(tasks, "large_sizes", ()))
+    spacing = tasks.large_spacing if n in big else tasks.spacing
+    lo, hi = spacing[0] / 100, spacing[1] / 100                             # cm -> m
     why = []
-    if not tasks.n_min <= n <= tasks.n_max:
-        why.append(f"{n} robots (trained on {tasks.n_min}-{tasks.n_max})")
+    if not (tasks.n_min <= n <= tasks.n_max or n in big):
+        sizes = f"{tasks.n_min}-{tasks.n_max}" + "".join(f", {b}" for b in big)
+        why.append(f"{n} robots (trained on {sizes})")
     if tasks.formation == "paper":
         paper = np.array(PAPER_OFFSETS, float)
         d = np.linalg.norm(np.asarray(f, float)[:, None] - paper[None], axis=-1) if n == len(paper) else None

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from formation_np import evaluate as ev
-from formation_np.scenario import load_scenario
+from formation_np.scenario import Scenario, load_scenario
 
 FORMATIONS = ev.shipped_checkpoint("general").parent.parent / "scenarios"
 
@@ -159,3 +159,15 @@ def test_evaluate_sets_blas_threads_as_the_other_clis(monkeypatch, capsys):
     _cli(capsys, "--controller", "orca", "--steps", "2", "--blas-threads", "2")
     _cli(capsys, "--controller", "orca", "--steps", "2")
     assert asked == [2, None]
+
+
+def test_outside_training_counts_the_large_teams_and_their_spacing():
+    from formation_np.config import preset
+    tasks = preset("swarm").tasks                    # 3-8, then 12, 16, 24 at 0.9-1.5 m
+    ring = load_scenario(FORMATIONS / "swarm" / "circle_swap12.json")
+    assert ev.outside_training(tasks, ring) is None
+    assert "12 robots (trained on 3-8)" in ev.outside_training(preset("general").tasks, ring)
+    wide = Scenario(initial_positions=ring.initial_positions * 3.0, offsets=ring.offsets * 3.0)   # 3.6 m apart
+    assert "trained on 0.9-1.5 m" in ev.outside_training(tasks, wide)
+    p32 = load_scenario(FORMATIONS / "swarm" / "permuted32.json")
+    assert "32 robots (trained on 3-8, 12, 16, 24)" in ev.outside_training(tasks, p32)
