@@ -99,8 +99,9 @@ def test_general_policy_drives_any_n(capsys, tmp_path):
     from formation_np.config import preset
     from formation_np.shared import SharedMADDPG
     cfg = preset("general").replace(hidden=(8, 8))
-    ag = SharedMADDPG(25, 2, 3, cfg, np.random.default_rng(0))
-    path = checkpoint.save(tmp_path / "g.npz", ag.arrays(), cfg, {"obs_dim": 25, "learner": "shared"})
+    O = FormationEnv(paper_scenario(), cfg.env).obs_dim            # the preset's local observation
+    ag = SharedMADDPG(O, 2, 3, cfg, np.random.default_rng(0))
+    path = checkpoint.save(tmp_path / "g.npz", ag.arrays(), cfg, {"obs_dim": O, "learner": "shared"})
     for f in ("line3", "hexagon6", "octagon8"):
         out = _run(capsys, "--checkpoint", str(path), "--scenario", "random", "--episodes", "2", "--steps", "3",
                    "--formation", f"formation_np/scenarios/{f}.json")

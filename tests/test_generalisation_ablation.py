@@ -8,6 +8,8 @@ import numpy as np
 
 from formation_np import checkpoint
 from formation_np.config import preset
+from formation_np.env import FormationEnv
+from formation_np.scenario import paper_scenario
 from formation_np.shared import SharedMADDPG
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "generalisation_ablation.py"
@@ -20,8 +22,9 @@ def load():
 
 def tiny(path, tasks, seed):
     cfg = preset("general").replace(hidden=(8, 8), tasks=tasks)
-    ag = SharedMADDPG(25, 2, 3, cfg, np.random.default_rng(seed))
-    return checkpoint.save(path, ag.arrays(), cfg, {"obs_dim": 25, "learner": "shared",
+    O = FormationEnv(paper_scenario(), cfg.env).obs_dim            # the preset's local observation
+    ag = SharedMADDPG(O, 2, 3, cfg, np.random.default_rng(seed))
+    return checkpoint.save(path, ag.arrays(), cfg, {"obs_dim": O, "learner": "shared",
                                                     "eval": {"transitions": 1234}})
 
 

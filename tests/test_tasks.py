@@ -147,6 +147,7 @@ def recorded_shared_training():
     mp.setattr(TaskWorld, "step", step)
     mp.setattr(SharedMADDPG, "update", spy)
     cfg = preset("general").replace(
+        processes=1,                        # the spied update is the one-process learner's
         total_transitions=120, warmup=30, batch_size=16, n_envs=2, updates_per_step=2, hidden=(8, 8),
         eval_every=10**6, eval_random_starts=1, buffer_size=10_000, lr_end=0.1,
         actor_lr=1e-3, critic_lr=2e-3, approx_lr=3e-3, tasks={"n_min": 3, "n_max": 3})
