@@ -31,7 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-from formation_np import cli
+from formation_np import cli, runtime
 from formation_np.evaluate import load_policy
 from formation_np.train import build_config, train
 
@@ -63,6 +63,7 @@ def main(argv=None) -> int:
     if args.resume and args.evaluate_only:
         raise ValueError("--resume trains and --evaluate-only does not: give one of them")
     folder = Path(args.snapshots)
+    runtime.set_threads(1)     # as the CLIs do: one BLAS thread beside the approximator's worker
     t0 = time.perf_counter()
     if args.evaluate_only:
         if not folder.is_dir() or not snapshots(folder):
