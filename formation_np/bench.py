@@ -424,7 +424,8 @@ def learner_memory(learner: str, n_agents: int) -> int:
 def _obs_width(n_agents: int, env_cfg) -> int:
     """O of a world of ``n_agents`` robots, without building it."""
     from formation_np.observation import observation_width
-    return observation_width(n_agents, env_cfg.observation, env_cfg.robot, env_cfg.k_nearest)
+    return observation_width(n_agents, env_cfg.observation, env_cfg.robot, env_cfg.k_nearest,
+                             env_cfg.own_state)
 
 
 def _n_robot_scenario(n: int):

@@ -128,10 +128,11 @@ def observation_slices(n_agents: int, observation: str = "all", robot: str = "un
 
 
 def observation_width(n_agents: int, observation: str = "all", robot: str = "unicycle",
-                      k_nearest: int = 3) -> int:
+                      k_nearest: int = 3, own_state: bool = True) -> int:
     """O, the length of one robot's observation (:func:`observation_slices`), without building
     a world (whose "all" observation map alone is O(N^2) numbers)."""
-    return max(s.stop for s in observation_slices(n_agents, observation, robot, k_nearest).values())
+    return max(s.stop for s in observation_slices(n_agents, observation, robot, k_nearest,
+                                                  own_state).values())
 
 
 def pair_distances(p: np.ndarray) -> np.ndarray:

@@ -313,7 +313,7 @@ def step_memory(worlds: int, n_agents: int, config: EnvConfig) -> int:
     counts it), the observations handed out (float32) and ``infos["state"]``, the joint
     observation repeated for every robot: W N x N O float32, O(W N^2 O)."""
     W, N = int(worlds), int(n_agents)
-    O = observation_width(N, config.observation, config.robot, config.k_nearest)
+    O = observation_width(N, config.observation, config.robot, config.k_nearest, config.own_state)
     return W * N * (6 * N + 6 * O) * 8 + W * N * O * 4 + W * N * N * O * 4
 
 

@@ -81,3 +81,18 @@ def test_neighbour_velocity_is_an_option_of_the_local_observation():
         EnvConfig(observation="all", neighbour_velocity="absolute")
     with pytest.raises(ValueError, match="neighbour_velocity must be one of"):
         EnvConfig(observation="nearest", neighbour_velocity="both")
+
+
+@pytest.mark.parametrize("own_state", [True, False])
+@pytest.mark.parametrize("n", [2, 4, 7])
+@pytest.mark.parametrize("robot", ["point", "unicycle"])
+def test_observation_width_is_the_worlds_without_building_it(own_state, n, robot):
+    # the memory bounds of evaluate, bench and vector read observation_width: it must count
+    # what the world observes, own motion left out or not
+    from formation_np.env import FormationEnv
+    from formation_np.observation import observation_width
+    from formation_np.scenario import Scenario
+    f = 1.5 * np.stack([np.arange(n), np.zeros(n)], 1)
+    cfg = EnvConfig(observation="nearest", robot=robot, own_state=own_state, k_nearest=3)
+    world = FormationEnv(Scenario(initial_positions=f + [0.0, 3.0], offsets=f), cfg)
+    assert observation_width(n, "nearest", robot, 3, own_state) == world.obs_dim
