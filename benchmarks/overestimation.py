@@ -56,7 +56,7 @@ def measure(path, steps: int, seed: int) -> dict:
         buf.store(obs, a, None, obs2, None, info)
         obs = world.reset(rng, mask=ended) if ended.any() else obs2
     R = world.rows_per_step
-    b = buf.batch_type(*buf._split(buf.rows[:buf.size]))
+    b = buf.batch(np.arange(len(buf)))              # every row, in the order stored
     rew = b.rew.reshape(steps, R).astype(float)
     q = agent.critic_forward(agent.prepare(b))[0][0, :, 0].reshape(steps, R).astype(float)
     H, g = T - FIRST, cfg.gamma

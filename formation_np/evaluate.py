@@ -431,12 +431,11 @@ def outside_training(tasks, scenario: Scenario) -> str | None:
     n = scenario.n_agents
     f = scenario.offsets
     gap = float(min(np.linalg.norm(f[i] - f[j]) for i in range(n) for j in range(i + 1, n)))
-    big = tuple(getattr(tasks, "large_sizes", ()))
-    spacing = tasks.large_spacing if n in big else tasks.spacing
+    spacing = tasks.formation_kinds(n)[1] if n in tasks.sizes else tasks.spacing
     lo, hi = spacing[0] / 100, spacing[1] / 100                             # cm -> m
     why = []
-    if not (tasks.n_min <= n <= tasks.n_max or n in big):
-        sizes = f"{tasks.n_min}-{tasks.n_max}" + "".join(f", {b}" for b in big)
+    if n not in tasks.sizes:
+        sizes = f"{tasks.n_min}-{tasks.n_max}" + "".join(f", {b}" for b in tasks.large_sizes)
         why.append(f"{n} robots (trained on {sizes})")
     if tasks.formation == "paper":
         paper = np.array(PAPER_OFFSETS, float)

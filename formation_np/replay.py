@@ -126,7 +126,11 @@ class ReplayBuffer:
             raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        idx = rng.integers(0, self.size, int(batch_size))
+        return self.batch(rng.integers(0, self.size, int(batch_size)))
+
+    def batch(self, idx: np.ndarray) -> Batch:
+        """The stored transitions at rows ``idx`` (in insertion order while the ring has not
+        wrapped), as :meth:`sample` returns them."""
         return self.batch_type(*self._split(np.take(self.rows, idx, axis=0)))   # = rows[idx], 2x faster
 
 

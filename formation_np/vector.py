@@ -290,7 +290,7 @@ def observation_bounds(world: FormationEnv):
     P = np.sqrt(2.0) * P0 + S * T
     D = np.sqrt(2.0) * P0 + float(np.hypot(v[0], v[1])) * T + f
     bound = {"q": sc.v_max, "vel": S, "mask": 1.0,
-             "rel_vel": S if getattr(cfg, "neighbour_velocity", "relative") == "absolute" else 2 * S,
+             "rel_vel": S if cfg.neighbour_velocity == "absolute" else 2 * S,
              "ref_vel": float(np.hypot(v[0], v[1])) + abs(float(v[2])) * f,
              "rel_pos": 2 * P, "error": P + D, "pos": P + D}
     # the robot model's own entries declare their bounds (formation_np.robots.Entry.high; the
