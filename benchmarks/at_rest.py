@@ -26,10 +26,10 @@ import sys
 import numpy as np
 
 from formation_np import cli
-from formation_np.env import FormationEnv, nearest_distances
-from formation_np.evaluate import (EVAL_SECONDS, load_policy, metrics, random_starts, rollout,
-                                   shipped_checkpoint)
-from formation_np.scenario import load_scenario, paper_scenario
+from formation_np.world.env import FormationEnv, nearest_distances
+from formation_np.evaluation.rollouts import (EVAL_SECONDS, load_policy, metrics, random_starts,
+                                              rollout, shipped_checkpoint)
+from formation_np.world.scenario import load_scenario, paper_scenario
 
 
 def masked(policy, sl: dict, names: tuple):
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=cli.positive_int, default=100)
     ap.add_argument("--formation", default=None, help="a scenario file (default: the paper's square)")
     args = ap.parse_args(argv)
-    from formation_np.runtime import cli_default
+    from formation_np.blas_threads import cli_default
     cli_default(None)
     policy, cfg, _ = load_policy(args.checkpoint or shipped_checkpoint(args.policy))
     env_cfg = cfg.env

@@ -13,7 +13,7 @@ centralised critic on the global state), with these changes, none in the learner
   curve below replaces it), and the experiment's folder in a temporary directory;
 - one torch thread (the machine is shared).
 
-Evaluated with the project's own criterion through ``formation_np.evaluate.evaluate_policy``
+Evaluated with the project's own criterion through ``formation_np.evaluation.rollouts.evaluate_policy``
 (the policy's deterministic action, clipped to [-1, 1]): the 100 random starts of seed 0 for
 the row of ``figures/study.md``, and along the way, every ``--curve-every`` robot-steps (at the
 first batch at or past each multiple), the 50 curve starts of seed 1
@@ -38,7 +38,7 @@ from benchmarl.models.mlp import MlpConfig
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from formation_np.evaluate import evaluate_policy
+from formation_np.evaluation.rollouts import evaluate_policy
 
 sys.path.insert(0, str(Path(__file__).parent))
 from benchmarl_task import FormationTask  # noqa: E402
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
         "command": "benchmarks/benchmarl_mappo.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "robot_steps": robot_steps, "train_seconds": train_seconds,
-        "evaluation": {"starts": "formation_np.evaluate.evaluate_policy, random, seed 0, 100 starts, 40 s", **final},
+        "evaluation": {"starts": "formation_np.evaluation.rollouts.evaluate_policy, random, seed 0, 100 starts, 40 s", **final},
         "curve_starts": CURVE_STARTS_TEXT, "curve": curve.points,
         "versions": {m.__name__: m.__version__ for m in (torch, np)} | {
             "benchmarl": __import__("benchmarl").__version__, "torchrl": __import__("torchrl").__version__},

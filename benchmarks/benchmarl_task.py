@@ -21,7 +21,7 @@ Use::
     Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(), ...)
 
 (``benchmarks/benchmarl_mappo.py`` runs MAPPO with it.) One group, "robot", of N agents
-``robot_0 .. robot_{N-1}``; the observation is the adapter's (``formation_np.env``'s table),
+``robot_0 .. robot_{N-1}``; the observation is the adapter's (``formation_np.world.env``'s table),
 the global state of a centralised critic its ``state()`` (every robot's observation joined),
 the action the world's: two numbers in [-1, 1] (in the ``horizon`` world a velocity set-point
 in units of v_max). An episode ends by truncation after ``max_steps`` steps (60), or by a

@@ -34,7 +34,7 @@ def digest(arrays: dict) -> str:
 def fingerprint(name: str) -> dict:
     """Train preset ``name`` for its short budget; the digests of the learner and of the log."""
     from formation_np.config import preset
-    from formation_np.train import train
+    from formation_np.training.harness import train
     base = preset(name)
     cfg = base.replace(total_transitions=BUDGETS[name], processes=1,
                        warmup=min(base.warmup, BUDGETS[name] // 2),
@@ -47,7 +47,7 @@ def fingerprint(name: str) -> dict:
 
 
 def main(argv=None) -> int:
-    from formation_np import runtime
+    from formation_np import blas_threads as runtime
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--presets", default="smoke,unicycle,horizon,general",
                    help="comma-separated presets (default: smoke,unicycle,horizon,general)")

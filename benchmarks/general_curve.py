@@ -4,12 +4,12 @@
     nice -n 10 python benchmarks/general_curve.py --snapshots DIR --resume [--set ...] [--out ...]
     python benchmarks/general_curve.py --snapshots DIR --evaluate-only [--out ...]
 
-Trains the ``general`` preset (``formation_np.train.train`` with its ``snapshots`` folder: the
+Trains the ``general`` preset (``formation_np.training.harness.train`` with its ``snapshots`` folder: the
 policy of every periodic evaluation, every ``eval_every`` = 200k robot-transitions, saved as
 ``DIR/snapshot_<robot-transitions>.npz``; the run's own files, ``best.npz``, ``final.npz``,
 the logs, go to ``DIR`` too), then evaluates every snapshot exactly as
 ``benchmarks/ppo_baseline.py`` evaluates its current policy along the way:
-``formation_np.evaluate.evaluate_policy`` on the 50 random starts of seed 1 (40 s rollouts,
+``formation_np.evaluation.rollouts.evaluate_policy`` on the 50 random starts of seed 1 (40 s rollouts,
 the square of the paper; success: every robot within 0.1 m at 40 s, no pair ever below
 0.4 m), each snapshot in its own checkpoint's world. ``--set`` takes the overrides of
 ``python -m formation_np.train --set`` (e.g. ``--set env.own_state=false``), so the curve
@@ -31,9 +31,9 @@ import sys
 import time
 from pathlib import Path
 
-from formation_np import cli, runtime
-from formation_np.evaluate import load_policy
-from formation_np.train import build_config, train
+from formation_np import blas_threads as runtime, cli
+from formation_np.evaluation.rollouts import load_policy
+from formation_np.training.harness import build_config, train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from learning_curves import CURVE_STARTS_TEXT, curve_point, git_commit, write_json  # noqa: E402

@@ -7,7 +7,7 @@ Every row is one condition; every controller of a row starts from the same posit
 headings (seed 0). `horizon` drives only the paper's four robots (its networks are N-specific):
 its cells are empty elsewhere. ORCA gets the desired points' velocity fed forward when the
 reference moves (as in figures/study.md). Success: every robot within 0.1 m at 40 s and no pair
-ever below 0.4 m (formation_np.evaluate.metrics).
+ever below 0.4 m (formation_np.evaluation.rollouts.metrics).
 """
 from __future__ import annotations
 
@@ -19,13 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from formation_np import cli
-from formation_np.baselines import baseline_world
-from formation_np.conditions import Condition
-from formation_np.evaluate import (EVAL_SECONDS, POLICY_WORK, load_policy, random_starts, run_condition,
-                                   shipped_checkpoint)
-from formation_np.hard_starts import FAMILIES
-from formation_np.observation import observation_width
-from formation_np.scenario import load_scenario, paper_scenario
+from formation_np.evaluation.baselines import baseline_world
+from formation_np.evaluation.conditions import Condition
+from formation_np.evaluation.rollouts import (EVAL_SECONDS, POLICY_WORK, check_rollout_budget,
+                                              load_policy, random_starts, run_condition,
+                                              shipped_checkpoint)
+from formation_np.world.hard_starts import FAMILIES
+from formation_np.world.observation import observation_width
+from formation_np.world.scenario import load_scenario, paper_scenario
 
 SCEN = Path(__file__).resolve().parents[1] / "formation_np" / "scenarios"
 SHAPES = ("square", "line3", "v5", "hexagon6", "triangle3", "plus5", "octagon8")
@@ -39,7 +40,7 @@ def shape(name):
 def controllers(general_path):
     """{name: (policy, EnvConfig)}: the learned ones in their checkpoints' worlds, ORCA by name
     in the horizon world as it drives it (the acceleration action, the "all" observation;
-    with a moving reference, its feed-forward: formation_np.conditions.Condition.policy)."""
+    with a moving reference, its feed-forward: formation_np.evaluation.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
     hp, hcfg, _ = load_policy(shipped_checkpoint("horizon"))
     return {"general": (pol, cfg.env), "horizon": (hp, hcfg.env), "orca": ("orca", baseline_world(hcfg.env))}
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     # everything that can be refused is refused before the first rollout
     out = None if args.json is None else cli.output_file(args.json, "--json")
-    from formation_np.runtime import cli_default
+    from formation_np.blas_threads import cli_default
     cli_default(None)
     path = args.checkpoint or shipped_checkpoint("general")
     learner = load_policy(path)[1].learner             # (a missing, damaged or NaN file: one line)
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
     n_max = max(shape(name).n_agents for name in SHAPES)
     dt = min(cfg.dt for _, cfg in ctrl.values())
     width = observation_width(n_max, "all", env0.robot)
-    cli.check_rollout_budget(k, int(round(EVAL_SECONDS / dt)), n_max, what="--episodes",
+    check_rollout_budget(k, int(round(EVAL_SECONDS / dt)), n_max, what="--episodes",
                              obs_dim=width, policy_work=POLICY_WORK["orca"])
 
     def add(cond, res):

@@ -12,7 +12,7 @@ tasks.n_max=4`` (the paper's square, Table II, as the only formation:
 :attr:`formation_np.config.TaskConfig.formation`).
 
 Each policy drives every formation from the same ``--episodes`` random starts (drawn from
-``--seed`` by :func:`formation_np.evaluate.evaluate_policy`, as ``python -m
+``--seed`` by :func:`formation_np.evaluation.rollouts.evaluate_policy`, as ``python -m
 formation_np.evaluate --scenario random --formation FILE`` does; 40 s rollouts). The formations:
 the paper's square (the square arm's only training formation), the diamond of chapter 12 (the
 same four robots, the square turned by 45 degrees and 2.83 m a side) and the scenario files
@@ -32,8 +32,9 @@ import sys
 from pathlib import Path
 
 from formation_np import cli
-from formation_np.evaluate import EVAL_SECONDS, SHIPPED, evaluate_policy, load_policy, shipped_checkpoint
-from formation_np.scenario import Scenario, load_scenario, paper_scenario
+from formation_np.evaluation.rollouts import (EVAL_SECONDS, SHIPPED, check_rollout_budget,
+                                              evaluate_policy, load_policy, shipped_checkpoint)
+from formation_np.world.scenario import Scenario, load_scenario, paper_scenario
 
 PROG = "python benchmarks/generalisation_ablation.py"
 #: the shipped scenario files measured (their names in ``formation_np/scenarios``)
@@ -152,9 +153,9 @@ def main(argv=None) -> int:
     # smallest dt of the policies' worlds
     cfgs = [a[2].env for a in arms] + ([reference[1].env] if reference is not None else [])
     dt = min(c.dt for c in cfgs)
-    cli.check_rollout_budget(args.episodes, int(round(EVAL_SECONDS / dt)),
+    check_rollout_budget(args.episodes, int(round(EVAL_SECONDS / dt)),
                              max(formation(n).n_agents for n in names), what="--episodes")
-    from formation_np.runtime import cli_default
+    from formation_np.blas_threads import cli_default
     cli_default(None)
     results = [measure(pol, cfg.env, names, args.episodes, args.seed) for _, pol, cfg, _, _ in arms]
     for label, _, cfg, meta, path in arms:

@@ -2,7 +2,7 @@
 point, and the run's record (commit, atomic JSON).
 
 Every learner's curve (``ppo_baseline.py``, ``general_curve.py``, ``benchmarl_mappo.py``) evaluates
-its policy of the moment with :func:`curve_point`: ``formation_np.evaluate.evaluate_policy`` on
+its policy of the moment with :func:`curve_point`: ``formation_np.evaluation.rollouts.evaluate_policy`` on
 the ``CURVE_STARTS`` random starts of seed ``CURVE_SEED`` (40 s rollouts of the paper's square;
 success: every robot within 0.1 m at 40 s, no pair ever below 0.4 m). These are not the 100
 starts of seed 0 that the final rows of ``figures/study.md`` use, so the reported test starts
@@ -15,11 +15,11 @@ import os
 import subprocess
 from pathlib import Path
 
-from formation_np.evaluate import evaluate_policy
+from formation_np.evaluation.rollouts import evaluate_policy
 
 #: the learning curves' starts: this many random starts of this seed
 CURVE_SEED, CURVE_STARTS = 1, 50
-CURVE_STARTS_TEXT = (f"formation_np.evaluate.evaluate_policy, random, seed {CURVE_SEED}, "
+CURVE_STARTS_TEXT = (f"formation_np.evaluation.rollouts.evaluate_policy, random, seed {CURVE_SEED}, "
                      f"{CURVE_STARTS} starts, 40 s")
 
 

@@ -33,9 +33,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 # pytest arguments of each group: the markers registered in pyproject.toml
 GROUPS = {"new": ["-m", "breaks", "tests"], "old": ["-m", "learner and not breaks", "tests"]}
-M, T = "formation_np/maddpg.py", "formation_np/loop.py"
-AC = "formation_np/actor_critic.py"                 # what both learners share
-O, R = "formation_np/optim.py", "formation_np/replay.py"
+M, T = "formation_np/learners/maddpg.py", "formation_np/training/loop.py"
+AC = "formation_np/ml/actor_critic.py"                 # what both learners share
+O, R = "formation_np/ml/optim.py", "formation_np/ml/replay.py"
 
 
 @dataclass
@@ -124,40 +124,40 @@ MUTATIONS = [
                "last = {} if buf.sample(cfg.batch_size, rng) else {}")]),
     # ---- issue 24: the world's breaks (env, rewards, consensus, restarts) ----
     Mutation("progress_from_start", "the progress reward measured from the episode's start "
-             "(prev_err never moved on)", "formation_np/env.py",
+             "(prev_err never moved on)", "formation_np/world/env.py",
              [("self.prev_nearest, self.prev_err = nearest, e",
                "self.prev_nearest, self.prev_err = nearest, self.prev_err")]),
     Mutation("deepening_from_start", "the deepening collision rule compares with the start's "
-             "distance (prev_nearest never moved on)", "formation_np/env.py",
+             "distance (prev_nearest never moved on)", "formation_np/world/env.py",
              [("self.prev_nearest, self.prev_err = nearest, e",
                "self.prev_nearest, self.prev_err = self.prev_nearest, e")]),
     Mutation("consensus_ignores_links", "Consensus.step mixes over every edge of G whatever the "
-             "links mask says", "formation_np/consensus.py",
+             "links mask says", "formation_np/world/consensus.py",
              [("laplacian(self.A * links)", "laplacian(self.A)")]),
     Mutation("env_links_unused", "the env never hands its working links to the consensus step",
-             "formation_np/env.py", [("self._links(), self._frame)", "None, self._frame)")]),
+             "formation_np/world/env.py", [("self._links(), self._frame)", "None, self._frame)")]),
     Mutation("link_dropout_no_effect", "link_dropout draws failures but no link fails",
-             "formation_np/env.py",
+             "formation_np/world/env.py",
              [("links = links * (up | up.transpose(0, 2, 1))", "links = links * 1.0")]),
     Mutation("switching_no_effect", "switch_every keeps the whole graph in every phase",
-             "formation_np/env.py",
+             "formation_np/world/env.py",
              [("links[sw] = np.stack(self._edge_parity)[phase[sw]]", "links[sw] = 1.0")]),
     Mutation("loop_acts_on_old_obs", "after a restart the train loop (both learners') acts on the "
              "old episode's last observation", T,
              [("loop.obs = env.reset(rng, mask=ended)",
                "loop.obs = (env.reset(rng, mask=ended), next_obs)[1]")]),
     Mutation("env_reset_returns_old_obs", "FormationEnv.reset(mask) returns the restarted "
-             "environments' old observations", "formation_np/env.py",
+             "environments' old observations", "formation_np/world/env.py",
              [("obs[idx] = self._observe(idx)", "obs[idx] = (self._observe(idx), obs[idx])[1]")]),
     Mutation("task_reset_keeps_old_obs", "TaskWorld.reset(mask) keeps the restarted "
-             "environments' old observations", "formation_np/tasks.py",
+             "environments' old observations", "formation_np/world/tasks.py",
              [("self._obs[gi][idx] = fresh[idx]", "self._obs[gi][idx] = self._obs[gi][idx]")]),
     Mutation("vector_autoreset_old_obs", "the vector env's autoreset returns the discarded "
-             "step's observation, not the new episode's first", "formation_np/vector.py",
+             "step's observation, not the new episode's first", "formation_np/adapters/vector.py",
              [("obs = self.world.reset(self._np_random, mask=restart)",
                "self.world.reset(self._np_random, mask=restart)")]),
     Mutation("lossy_tasks_keep_every_link", "TaskWorld's lossy episodes get no link failures "
-             "and no switching (own estimates only)", "formation_np/tasks.py",
+             "and no switching (own estimates only)", "formation_np/world/tasks.py",
              [("link_dropout=[tasks.link_dropout if lossy else cfg.link_dropout],\n"
                "                         switch_every=[tasks.switch_every if lossy else cfg.switch_every])",
                "link_dropout=[cfg.link_dropout],\n"
@@ -168,7 +168,7 @@ MUTATIONS = [
              [('net = self.targets["actors"] if self.config.deploy_target_actor else self.actors',
                "net = self.actors")]),
     Mutation("export_live_actors", "export_policy ships the live actors when the config asks for the "
-             "target actors", "formation_np/checkpoint.py",
+             "target actors", "formation_np/training/checkpoint.py",
              [('key = "actors.target" if config.deploy_target_actor else "actors.params"',
                'key = "actors.params"')]),
     Mutation("load_policy_live_actors", "a checkpoint's policy loaded (evaluate) with its live actors as the "
@@ -190,18 +190,18 @@ MUTATIONS = [
              [("frac = 1.0 - (1.0 - self.config.lr_end) * min(1.0, fraction)",
                "frac = self.config.lr_end + (1.0 - self.config.lr_end) * min(1.0, fraction)")]),
     Mutation("plain_clamp_passes_gradient", "the plain reference's log-std clamp passing gradient outside "
-             "its range", "formation_np/plain.py",
+             "its range", "formation_np/learners/plain.py",
              [("dls = -(z * z - 1.0 + lam) / S * (raw == log_std)", "dls = -(z * z - 1.0 + lam) / S * 1.0")]),
     Mutation("plain_shared_clamp_passes_gradient", "the shared plain reference's log-std clamp passing "
-             "gradient outside its range", "formation_np/plain_shared.py",
+             "gradient outside its range", "formation_np/learners/plain_shared.py",
              [("dls = -(z * z - 1.0 + lam) * w / n * (raw == log_std)", "dls = -(z * z - 1.0 + lam) * w / n * 1.0")]),
     Mutation("clamp_passes_gradient", "the fast learners' log-std clamp passing gradient outside its range",
-             "formation_np/distributions.py",
+             "formation_np/ml/distributions.py",
              [("return log_std, (raw == log_std)", "return log_std, (raw == raw)")]),
     Mutation("reported_q_is_target", "the reported critic value (update's \"q\") being the target's mean", M,
              [("return loss, float(q.sum()) / q.size", "return loss, float(y.sum()) / y.size")]),
     Mutation("shared_reported_q_is_target", "the shared learner's reported critic value being the target's mean",
-             "formation_np/shared.py",
+             "formation_np/learners/parameter_sharing.py",
              [("return loss, float(q.mean())", "return loss, float(y.mean())")]),
     # (end of the learner's block)
 ]
@@ -261,7 +261,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.list:
         for m in MUTATIONS:
-            print(f"{m.name:28s} {m.path:24s} {m.what}")
+            print(f"{m.name:28s} {m.path:34s} {m.what}")
         return 0
     groups = [g for g in args.groups.split(",") if g]
     bad = [g for g in groups if g not in GROUPS]

@@ -24,10 +24,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's formation_np
 
-from formation_np.baselines import orca
+from formation_np.evaluation.baselines import orca
 from formation_np.config import EnvConfig
-from formation_np.evaluate import rollout
-from formation_np.scenario import Scenario
+from formation_np.evaluation.rollouts import rollout
+from formation_np.world.scenario import Scenario
 
 
 def grid_scenario(n: int, spacing: float = 1.2) -> Scenario:

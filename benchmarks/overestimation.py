@@ -6,7 +6,7 @@ A training checkpoint of the shared learner (a run's ``best.npz`` or ``final.npz
 the critic) is rolled out noise-free, with its live actor, in its own training world
 (``TrainConfig.tasks``: random formations of every size, hard starts, moving references,
 noise), and every robot-transition is stored as the learner stores it
-(:class:`formation_np.replay.NeighbourhoodReplay`). For the first ``FIRST`` steps of every
+(:class:`formation_np.ml.replay.NeighbourhoodReplay`). For the first ``FIRST`` steps of every
 60-step episode it then compares
 
     Q(o_i, mu(o_i), {o_j, mu(o_j)}, m)        the critic on the policy's own actions, with
@@ -25,8 +25,9 @@ import sys
 
 import numpy as np
 
-from formation_np import checkpoint, cli, learners, runtime
-from formation_np.scenario import paper_scenario
+from formation_np import blas_threads as runtime, cli, learners
+from formation_np.training import checkpoint
+from formation_np.world.scenario import paper_scenario
 
 #: the steps of each episode whose return is compared (the rest only completes their returns)
 FIRST = 20

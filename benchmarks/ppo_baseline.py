@@ -49,7 +49,7 @@ What differs from CleanRL, and why:
   robot-steps (the ``general`` preset's budget; CleanRL's default is 1M). One torch thread
   (the machine is shared). No TensorBoard or W&B logging.
 
-Evaluated with the project's own criterion through ``formation_np.evaluate.evaluate_policy``
+Evaluated with the project's own criterion through ``formation_np.evaluation.rollouts.evaluate_policy``
 (the deterministic mean action, clipped to [-1, 1], on the normalised and clipped observation):
 40 s rollouts from the 100 random starts of seed 0, the starts, conditions and metrics of
 ``python -m formation_np.evaluate --scenario random --policy horizon`` and of ORCA
@@ -74,7 +74,7 @@ from gymnasium.wrappers import vector as wrappers
 from torch import nn
 from torch.distributions.normal import Normal
 
-from formation_np.evaluate import evaluate_policy
+from formation_np.evaluation.rollouts import evaluate_policy
 from formation_np.vector import vector_env
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -264,7 +264,7 @@ def main(argv=None) -> int:
         "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "iterations": iterations, "robot_steps": iterations * batch,
         "train_seconds": train_seconds, "env_seconds": env_seconds,
-        "evaluation": {"starts": "formation_np.evaluate.evaluate_policy, random, seed 0, 100 starts, 40 s",
+        "evaluation": {"starts": "formation_np.evaluation.rollouts.evaluate_policy, random, seed 0, 100 starts, 40 s",
                        **final},
         "curve_starts": CURVE_STARTS_TEXT,
         "curve": curve,

@@ -7,7 +7,7 @@ Every row is one formation file of ``formation_np/scenarios/swarm/`` (12 to 64 r
 crossing start of its own: a circle swap, a reversed grid, two lines abreast swapping, a permuted
 random set, a turned grid) driven by the `general` policy and by ORCA (with the desired points'
 velocity fed forward, as everywhere in the study): once from the file's own start, and from
-``--episodes`` random starts drawn by the start-box rule (``formation_np.scenario.start_box``:
+``--episodes`` random starts drawn by the start-box rule (``formation_np.world.scenario.start_box``:
 the box holds the targets and grows with N at 0.32 robots per m^2). Success as everywhere:
 every robot within 0.1 m of its target at 40 s and no pair ever below 0.4 m.
 
@@ -25,10 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from formation_np import cli
-from formation_np.baselines import baseline_world
-from formation_np.conditions import Condition
-from formation_np.evaluate import load_policy, random_starts, run_condition, shipped_checkpoint
-from formation_np.scenario import Scenario, load_scenario
+from formation_np.evaluation.baselines import baseline_world
+from formation_np.evaluation.conditions import Condition
+from formation_np.evaluation.rollouts import (load_policy, random_starts, run_condition,
+                                              shipped_checkpoint)
+from formation_np.world.scenario import Scenario, load_scenario
 
 SWARM = Path(__file__).resolve().parents[1] / "formation_np" / "scenarios" / "swarm"
 SPACING = 1.2            # m between neighbouring targets (the training spacing is 0.9-3 m)
@@ -106,7 +107,7 @@ def write_files(folder: Path = SWARM) -> list:
 def controllers(general_path):
     """{name: (policy, EnvConfig)}: the learned policy in its checkpoint's world, ORCA by name in
     that world as it drives it (the acceleration action, the "all" observation; with a
-    moving reference, its feed-forward: formation_np.conditions.Condition.policy)."""
+    moving reference, its feed-forward: formation_np.evaluation.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
     return {"general": (pol, cfg.env), "orca": ("orca", baseline_world(cfg.env))}
 
@@ -157,7 +158,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.json:
         cli.check_writable_target(args.json, "--json")     # before the work, not after it
-    from formation_np.runtime import cli_default
+    from formation_np.blas_threads import cli_default
     cli_default(None)
     if args.write_files:
         write_files()

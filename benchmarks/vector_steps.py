@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from formation_np.env import FormationEnv
+from formation_np.world.env import FormationEnv
 from formation_np.vector import vector_env
 
 

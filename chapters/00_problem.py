@@ -31,8 +31,9 @@
 # %%
 import numpy as np
 
-from formation_np import book, plots
-from formation_np.scenario import paper_scenario
+from formation_np.book import chapter as book
+from formation_np.evaluation import plots
+from formation_np.world.scenario import paper_scenario
 
 sc = paper_scenario()
 print("starts (m):\n", sc.initial_positions)
@@ -87,7 +88,7 @@ assert pair[i, j] < sc.safe_distance    # robots 2 and 4 start *inside* the safe
 #
 # ## Exercises
 # Hints are below each exercise; solutions are in `chapters/solutions/00_problem.py` (read them
-# after trying). Check an answer with `from formation_np.exercises import check`.
+# after trying). Check an answer with `from formation_np.book.exercises import check`.
 # 1. Which pairs of straight paths (start to target) cross or touch, and by how much do the
 #    closest two paths that do *not* touch miss each other? Two paths *touch* when they come
 #    within 5 cm of each other (less than a tenth of the robots' 0.6 m safe distance): count
@@ -102,7 +103,7 @@ assert pair[i, j] < sc.safe_distance    # robots 2 and 4 start *inside* the safe
 #    *Hint:* Eq. (15) with $\theta_c = 45°$, or `consensus.desired_positions`; robot 1's target
 #    $(1.5, 1.5)$ turns to $(0, 2.12)$.
 # 3. Design a 5-robot regular pentagon as a scenario JSON file (format in
-#    `formation_np/scenario.py`), load it with `scenario.load_scenario` and draw it:
+#    `formation_np/world/scenario.py`), load it with `scenario.load_scenario` and draw it:
 #    `check("00.3", path)`.
 #    *Hint:* offsets $r(\cos(2\pi k/5), \sin(2\pi k/5))$, $k = 0..4$; keep the starts at least
 #    $d_i = 0.6$ m apart.

@@ -38,8 +38,9 @@
 # %%
 import numpy as np
 
-from formation_np import book, plots
-from formation_np.kinematics import double_integrator_step
+from formation_np.book import chapter as book
+from formation_np.evaluation import plots
+from formation_np.world.kinematics import double_integrator_step
 
 book.show(double_integrator_step)
 for a in ([3.0, 4.0], [6.0, 8.0]):
@@ -106,11 +107,11 @@ assert unchanged == {"position_based": {"translated": False, "rotated and transl
 
 # %%
 from formation_np.config import EnvConfig
-from formation_np.evaluate import metrics, rollout
-from formation_np.scenario import paper_scenario
+from formation_np.evaluation.rollouts import metrics, rollout
+from formation_np.world.scenario import paper_scenario
 
 def pd_policy(obs, kp=1.0, kd=1.6):
-    # obs slices (formation_np.env): q = 0:2, error to the target = 2:4, in units of a_max = 3
+    # obs slices (formation_np.world.env): q = 0:2, error to the target = 2:4, in units of a_max = 3
     return np.clip((kp * obs[..., 2:4] - kd * obs[..., 0:2]) / 3.0, -1, 1)
 
 ro = rollout(pd_policy, paper_scenario(), EnvConfig(robot="point", random_headings=False), 200)
@@ -131,7 +132,7 @@ print(book.save(plots.trajectories(ro, title="PD control, no avoidance"), "01_pd
 # > 12 s an episode (`chapters/paper.md`, open decision 1).
 
 # %%
-from formation_np.scenario import paper_scenario
+from formation_np.world.scenario import paper_scenario
 sc = paper_scenario()
 D = float(np.linalg.norm(sc.offsets[3] - sc.initial_positions[3]))
 print(f"robot 4's straight path: {D:.2f} m")
@@ -147,7 +148,7 @@ assert abs(D - 5.14) < 0.01 and D / 1.0 + 1.0 / 1.0 > 6.0     # at a = 1 m/s^2 a
 #
 # ## Exercises
 # Hints below each exercise; solutions in `chapters/solutions/01_double_integrator.py`; check
-# with `from formation_np.exercises import check`.
+# with `from formation_np.book.exercises import check`.
 # 1. Show that explicit Euler multiplies the spring's energy by $(1 + dt^2)$ every step. What
 #    is the factor at $dt = 0.2$ s? `check("01.1", factor)`.
 #    *Hint:* one explicit step is $[p, q] \leftarrow A[p, q]$ with
@@ -156,7 +157,7 @@ assert abs(D - 5.14) < 0.01 and D / 1.0 + 1.0 / 1.0 > 6.0     # at a = 1 m/s^2 a
 #    m/s² per axis, speed limit 1 m/s, $dt = 0.2$ s), find gains $k_p, k_d$ that settle fastest
 #    (within 0.1 m, for good) without overshooting by 2 cm or more. What does the speed limit do
 #    to the choice? `check("01.2", (kp, kd))` (it accepts gains within 10 % of the best settling
-#    time; `formation_np.exercises.pd_alone` simulates a grid of gains at once).
+#    time; `formation_np.book.exercises.pd_alone` simulates a grid of gains at once).
 #    *Hint:* start from critical damping $k_d = 2\sqrt{k_p}$ of the linear law; then notice that
 #    most of the way is a cruise at $v_{max}$ whatever the gains.
 # 3. Which of (3)-(5) is the right constraint in each of three situations: (a) a flock that may

@@ -26,17 +26,18 @@
 #
 # The last one, the gradient with respect to the *input*, is what MADDPG's actor update needs:
 # $\partial Q / \partial a$ flows through the critic into the actor (chapter 05).
-# Here is the whole forward and backward pass, from the plain reference `formation_np.plain`
+# Here is the whole forward and backward pass, from the plain reference `formation_np.learners.plain`
 # (one network, ReLU hidden layers, an identity output: what every network here uses). The
-# fast, stacked `formation_np.nn.MLP` that trains computes the same numbers
+# fast, stacked `formation_np.ml.nn.MLP` that trains computes the same numbers
 # (`tests/test_plain.py`); chapter 11 shows how it is made fast.
 
 # %%
 import numpy as np
 
-from formation_np import book, plain
-from formation_np.gradcheck import numerical_grad, rel_error
-from formation_np.nn import MLP
+from formation_np.book import chapter as book
+from formation_np.learners import plain
+from formation_np.ml.gradcheck import numerical_grad, rel_error
+from formation_np.ml.nn import MLP
 
 book.show(plain.forward)
 book.show(plain.backward)
@@ -110,7 +111,7 @@ assert rel_error(net.grads, numerical_grad(loss, net.params)) < 1e-6
 # %%
 import matplotlib.pyplot as plt
 
-from formation_np.nn import mse
+from formation_np.ml.nn import mse
 
 f = MLP((1, 32, 32, 1), rng=np.random.default_rng(1), final_init=0.1)
 xs = np.linspace(-3, 3, 128)[:, None]

@@ -25,7 +25,7 @@
 # \hat m_t = \frac{m_t}{1-\beta_1^t}, \quad \hat v_t = \frac{v_t}{1-\beta_2^t}, \quad
 # \theta_t = \theta_{t-1} - \alpha \frac{\hat m_t}{\sqrt{\hat v_t} + \epsilon}.$$
 #
-# Here it is line by line, from the plain reference `formation_np.plain`. The `formation_np.optim.Adam`
+# Here it is line by line, from the plain reference `formation_np.learners.plain`. The `formation_np.ml.optim.Adam`
 # that trains is the *same* algorithm rearranged (it keeps $m/(1-\beta_1)$ and $v/(1-\beta_2)$
 # and folds both bias corrections into one scalar, Kingma & Ba's "efficient" form, fewer passes
 # over the parameters); `tests/test_plain.py` and `tests/test_optim.py` check that both give the
@@ -35,10 +35,11 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from formation_np import book, plain
-from formation_np.nn import MLP, mse
-from formation_np.optim import Adam, soft_update
-from formation_np.replay import ReplayBuffer
+from formation_np.book import chapter as book
+from formation_np.learners import plain
+from formation_np.ml.nn import MLP, mse
+from formation_np.ml.optim import Adam, soft_update
+from formation_np.ml.replay import ReplayBuffer
 
 book.show(plain.Adam)
 
@@ -139,7 +140,7 @@ assert 95 <= k + 1 <= 105
 # ## Exercises
 # Hints are below; solutions are in `chapters/solutions/03_dqn_tools.py`, run by
 # `tests/test_chapters.py`.
-# 1. `formation_np.optim.Adam.step` is Algorithm 1 rearranged. Write the algebra that turns
+# 1. `formation_np.ml.optim.Adam.step` is Algorithm 1 rearranged. Write the algebra that turns
 #    $\alpha \hat m_t / (\sqrt{\hat v_t} + \epsilon)$ into its
 #    $\alpha_t M_t / (\sqrt{V_t} + \epsilon c_t)$, then check numerically that `optim.Adam` and
 #    `plain.Adam` take the same 50 steps on one gradient sequence.

@@ -27,9 +27,9 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from formation_np import book
-from formation_np.nn import MLP, mse
-from formation_np.optim import Adam
+from formation_np.book import chapter as book
+from formation_np.ml.nn import MLP, mse
+from formation_np.ml.optim import Adam
 
 rng = np.random.default_rng(0)
 # a one-step task: state s in [-1, 1], reward r(s, a) = -(a - sin(3 s))^2, the best action sin(3 s)
@@ -124,7 +124,7 @@ assert abs(slope_joint - (-0.2)) < 0.05 and slope_own > 0.4     # the critic of 
 # Hints below each exercise; solutions in `chapters/solutions/04_policy_gradients.py` (its
 # function `train_one_step_task` is this chapter's loop with switches); exercises 1-3 are checked
 # by `tests/test_exercises.py`, which runs the solutions; check 4 with
-# `formation_np.exercises.check`. `tests/test_nn.py::test_actor_gradient_through_critic` checks
+# `formation_np.book.exercises.check`. `tests/test_nn.py::test_actor_gradient_through_critic` checks
 # the two `backward` calls of (8) against finite differences.
 # 1. Remove the exploration noise. Compare the actor's final error with and without it, and say
 #    why the critic's slope at $a = \mu(s)$ becomes unreliable.

@@ -40,9 +40,11 @@
 # %%
 import numpy as np
 
-from formation_np import book, plain, plots
+from formation_np.book import chapter as book
+from formation_np.learners import plain
+from formation_np.evaluation import plots
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG
+from formation_np.learners.maddpg import MADDPG
 
 print(book.save(plots.maddpg_data_flow(), "05_data_flow.png"))
 
@@ -82,10 +84,10 @@ print(book.save(plots.maddpg_data_flow(), "05_data_flow.png"))
 # (widen), one close to it ($|z| < 1$) pushes $\ell$ down (narrow). Where $\partial L/\partial \ell = 0$,
 # $\mathbb E[z^2] = 1 - \lambda$, i.e. $\sigma^2 = \mathbb E[(a-\mu)^2]/(1-\lambda)$: the
 # entropy bonus keeps the fitted Gaussian a little wider than the actions' spread. A
-# finite-difference check of both formulas, through `formation_np.distributions`:
+# finite-difference check of both formulas, through `formation_np.ml.distributions`:
 
 # %%
-from formation_np.distributions import gaussian_entropy, gaussian_log_prob
+from formation_np.ml.distributions import gaussian_entropy, gaussian_log_prob
 
 rng = np.random.default_rng(0)
 S, A_, lam = 5, 2, 1e-3
@@ -139,9 +141,9 @@ assert np.allclose(dm, num_m, atol=1e-8) and np.allclose(dl, num_l, atol=1e-8)
 # log-std is clamped to $[-5, 2]$ (no gradient outside).
 #
 # ## The update, line by line
-# Here is one whole update from the plain reference `formation_np.plain`: a Python loop over
+# Here is one whole update from the plain reference `formation_np.learners.plain`: a Python loop over
 # the agents, each step one of the equations above. The learner that trains,
-# `formation_np.maddpg.MADDPG`, stacks all 4 actors, 4 critics and 12 approximators into three
+# `formation_np.learners.maddpg.MADDPG`, stacks all 4 actors, 4 critics and 12 approximators into three
 # networks and has no loop over agents (chapter 11 shows how); `tests/test_plain.py` runs both
 # on the same batches for 20 updates and requires the same numbers to $10^{-10}$.
 
@@ -167,7 +169,7 @@ print(agent.slot)
 # target approximators' means for $a'_1, a'_2, a'_3$, the target critic, then the formula above.
 
 # %%
-from formation_np.replay import Batch
+from formation_np.ml.replay import Batch
 
 S = 4
 b = Batch(rng.standard_normal((S, 4, 16)), rng.uniform(-1, 1, (S, 4, 2)), np.array([[-2.0] * 4] * S),
@@ -195,20 +197,20 @@ print("MADDPG.critic_target agrees:", y_fast[0, :2, 0])
 # no harm. A longer horizon is needed for that: at the `horizon` preset's γ = 0.9 the bootstrap
 # term is most of the target, and chapter 09 shows the ablation there (estimated policies, the
 # true ones, and independent critics that see no other agent), with the bootstrapped share of
-# each run's target measured (`formation_np.ablation.bootstrap_share`).
+# each run's target measured (`formation_np.evaluation.ablation.bootstrap_share`).
 
 # %% [markdown]
 # ## Algorithm 1, the loop
-# The whole of Algorithm 1 is `formation_np.loop`: one *vector step* acts in all B environments
+# The whole of Algorithm 1 is `formation_np.training.loop`: one *vector step* acts in all B environments
 # (uniform actions during the warm-up, then the actors plus Gaussian noise), stores the
 # transitions, restarts the environments whose episode ended, and updates the learner.
-# `formation_np.train.train` runs this same step and adds evaluations, logs and checkpoints;
+# `formation_np.training.harness.train` runs this same step and adds evaluations, logs and checkpoints;
 # `tests/test_loop.py` checks that both end with the same weights, bit for bit.
 
 # %%
-from formation_np import loop
-from formation_np.env import FormationEnv
-from formation_np.replay import ReplayBuffer
+from formation_np.training import loop
+from formation_np.world.env import FormationEnv
+from formation_np.ml.replay import ReplayBuffer
 
 book.show(loop.vector_step)
 
@@ -234,7 +236,7 @@ print(f"{state.transitions} transitions, {state.episodes} episodes, {learner.upd
 # evaluation (chapter 09).
 
 # %%
-from formation_np.train import train
+from formation_np.training.harness import train
 
 cfg = preset("smoke") if book.SMOKE else preset("point").replace(total_transitions=60_000)
 res = train(cfg, seed=0, progress=lambda s: None)
@@ -255,7 +257,7 @@ print(book.save(fig, "05_learning_curve.png"))
 # for this text). The shipped `horizon` run's log covers 1.2 million transitions:
 
 # %%
-from formation_np.exercises import shipped_evals
+from formation_np.book.exercises import shipped_evals
 
 hz = shipped_evals("horizon")
 t_hz = np.array([int(e["transitions"]) for e in hz])

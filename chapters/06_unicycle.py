@@ -34,9 +34,10 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from formation_np import book, plots
-from formation_np.kinematics import (linearising_map, off_axle_jacobian, off_axle_point,
-                                     unicycle_step)
+from formation_np.book import chapter as book
+from formation_np.evaluation import plots
+from formation_np.world.kinematics import (linearising_map, off_axle_jacobian, off_axle_point,
+                                           unicycle_step)
 
 print(book.save(plots.off_axle_geometry(), "06_off_axle_point.png"))
 
@@ -52,7 +53,7 @@ print("det M at theta = 0.8, d = 0.15 m:", np.linalg.det(linearising_map(np.arra
 # part of the request (0.3 m/s to the robot's right) can only be made by swinging the nose.
 
 # %%
-from formation_np.kinematics import commands_from_velocity
+from formation_np.world.kinematics import commands_from_velocity
 v, w = commands_from_velocity(np.array(np.pi / 2), np.array([0.3, 0.4]), 0.15)
 print(f"v = {float(v):.3f} m/s, w = {float(w):.3f} rad/s")
 assert np.isclose(v, 0.4) and np.isclose(w, -2.0)
@@ -118,9 +119,10 @@ assert np.allclose(p_free[:, 0], 0.15, atol=0.05) and p_lim[-1, 1] < p_free[-1, 
 # shipped policy trained on the limited unicycle, from the paper's start and random starts:
 
 # %%
-from formation_np.evaluate import EVAL_SECONDS, load_policy, metrics, random_starts, rollout, shipped_checkpoint
-from formation_np.observation import observation_slices
-from formation_np.scenario import paper_scenario
+from formation_np.evaluation.rollouts import (EVAL_SECONDS, load_policy, metrics, random_starts,
+                                              rollout, shipped_checkpoint)
+from formation_np.world.observation import observation_slices
+from formation_np.world.scenario import paper_scenario
 
 uni_policy, uni_cfg, _ = load_policy(shipped_checkpoint("unicycle"))
 point_policy, point_cfg, _ = load_policy(shipped_checkpoint("point"))
@@ -156,7 +158,7 @@ assert all(0.0 <= x <= 1.0 for x in moved.values())
 #
 # ## Exercises
 # Hints below each exercise; solutions in `chapters/solutions/06_unicycle.py`; check with
-# `from formation_np.exercises import check`. The test suite answers parts of these too:
+# `from formation_np.book.exercises import check`. The test suite answers parts of these too:
 # `tests/test_kinematics.py::test_linearising_map_inverts_jacobian_and_det` (exercise 1) and
 # `::test_integrated_step_error_is_second_order` (exercise 2).
 # 1. Show $\det M = 1/d$ by hand. Then find $M$'s two singular values as functions of
@@ -169,7 +171,7 @@ assert all(0.0 <= x <= 1.0 for x in moved.values())
 #    $p + q\,\Delta t$) scale with $\Delta t$? Fit error $= C\,\Delta t^k$ over
 #    $\Delta t = 0.2, 0.1, 0.05, 0.025$ s and give both: `check("06.2", (k, C))` (error in m,
 #    $\Delta t$ in s). Why that $k$?
-#    *Hint:* `formation_np.exercises.one_step_tracking_error(dt)`; fit a line to log error
+#    *Hint:* `formation_np.book.exercises.one_step_tracking_error(dt)`; fit a line to log error
 #    against log $\Delta t$ (`np.polyfit`), its slope is $k$ and its intercept $\log C$.
 # 3. A robot at rest faces $+x$ ($\theta = 0$) and is commanded the constant planar velocity
 #    $q = (\cos\varphi, \sin\varphi)$ m/s with $\varphi = 170°$, almost straight back. With the

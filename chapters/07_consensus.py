@@ -24,8 +24,8 @@
 import matplotlib.pyplot as plt
 import numpy as np
 
-from formation_np import book
-from formation_np.consensus import Consensus, desired_positions
+from formation_np.book import chapter as book
+from formation_np.world.consensus import Consensus, desired_positions
 
 book.show(desired_positions)
 
@@ -149,7 +149,7 @@ assert twisted_vectors == 0.0 < twisted_wrapped
 
 # %%
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv
+from formation_np.world.env import FormationEnv
 for init in ("reference", "own"):
     env = FormationEnv(config=EnvConfig(robot="point", random_headings=False, initial_estimate=init))
     env.reset(np.random.default_rng(0), random_prob=0.0)
@@ -164,7 +164,7 @@ for init in ("reference", "own"):
 #
 # ## Exercises
 # Hints below each exercise; solutions in `chapters/solutions/07_consensus.py`; check with
-# `from formation_np.exercises import check`. `tests/test_consensus.py` checks the spectral rate
+# `from formation_np.book.exercises import check`. `tests/test_consensus.py` checks the spectral rate
 # (`::test_rate_is_tight_for_the_slowest_mode`) and the refusals used above
 # (`::test_unreached_component_and_unstable_step_are_rejected`).
 # 1. Compute the spectrum of $L + G$ for the 4-ring with robot 1 as the leader by hand. Which

@@ -15,7 +15,7 @@
 #
 # $$r_i = \begin{cases} -\big(|x_i - x_i^d| + |y_i - y_i^d|\big) & D_i > d_i\\ -10 \text{ and the episode ends} & D_i < d_i\end{cases} \tag{16}$$
 #
-# `formation_np.env.FormationEnv` steps B environments at once (arrays $(B, N, \dots)$):
+# `formation_np.world.env.FormationEnv` steps B environments at once (arrays $(B, N, \dots)$):
 # actions → accelerations → velocity state → point or unicycle → consensus → Eq. (15) → Eq. (16).
 # In formulas, for robot $i$ with action $a_i \in [-1, 1]^2$ (the $a_i = \tanh u_i$ of
 # chapter 05, $u_i$ the actor's pre-tanh output, plus exploration noise in training), given in
@@ -33,9 +33,10 @@
 # %%
 import numpy as np
 
-from formation_np import book, plots
+from formation_np.book import chapter as book
+from formation_np.evaluation import plots
 from formation_np.config import EnvConfig, field_docs
-from formation_np.env import FormationEnv
+from formation_np.world.env import FormationEnv
 
 book.show(FormationEnv.step)
 
@@ -79,7 +80,7 @@ assert np.isclose(r[0, 0], -(abs(-1.83 - 1.5) + abs(-1.82 - 1.5)))
 # A head-on pair triggers it:
 
 # %%
-from formation_np.scenario import Scenario
+from formation_np.world.scenario import Scenario
 sc = Scenario(initial_positions=[[-1.0, 0.0], [1.0, 0.0]], offsets=[[1.0, 0.0], [-1.0, 0.0]])
 env = FormationEnv(sc, EnvConfig(robot="point", random_headings=False))
 env.reset(rng, random_prob=0.0)
@@ -93,11 +94,11 @@ for k in range(20):
 # ## What a robot observes
 # Every vector is expressed in the frame of the robot's reference estimate, so a policy works
 # for a shifted or rotated formation (the test suite checks the observations are identical
-# under a rigid motion of the whole task). The tables are the docstring of `formation_np.observation`,
-# the module that computes them; a robot model adds its own entries (`formation_np.robots.Entry`):
+# under a rigid motion of the whole task). The tables are the docstring of `formation_np.world.observation`,
+# the module that computes them; a robot model adds its own entries (`formation_np.world.robots.Entry`):
 
 # %%
-import formation_np.observation as observation_module
+import formation_np.world.observation as observation_module
 print(observation_module.__doc__[observation_module.__doc__.index("Observation of robot i"):])
 
 # %% [markdown]
@@ -109,7 +110,7 @@ print(observation_module.__doc__[observation_module.__doc__.index("Observation o
 # until 256-robot worlds needed gigabytes for it). Robot 0's rows for the paper's four robots:
 
 # %%
-from formation_np.observation import observation_map
+from formation_np.world.observation import observation_map
 obs_map = observation_map(4, "all")
 names = [f"{f}{j}" for f in ("p", "v", "q", "pd", "c") for j in range(4)]
 print("      " + " ".join(f"{n:>3s}" for n in names))
@@ -177,7 +178,7 @@ else:
 # %% [markdown]
 # ## Exercises
 # Hints below each exercise; solutions in `chapters/solutions/08_environment.py`; check with
-# `from formation_np.exercises import check`. The test suite answers related questions:
+# `from formation_np.book.exercises import check`. The test suite answers related questions:
 # `tests/test_env.py::test_reward_on_hand_worked_case` and
 # `::test_head_on_approach_triggers_collision_and_ends_episode`.
 # 1. Write the rewards of robots 2 and 3 after one zero-action step from the paper's start by

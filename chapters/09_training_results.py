@@ -20,12 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_np import book, plots
+from formation_np.book import chapter as book
+from formation_np.evaluation import plots
 from formation_np.config import PRESETS, TrainConfig
-from formation_np.evaluate import EVAL_SECONDS, load_policy, metrics, random_starts, rollout, shipped_checkpoint
+from formation_np.evaluation.rollouts import (EVAL_SECONDS, load_policy, metrics, random_starts,
+                                              rollout, shipped_checkpoint)
 from formation_np.reproduce import shipped_log
-from formation_np.train import episode_rewards
-from formation_np.scenario import paper_scenario
+from formation_np.training.harness import episode_rewards
+from formation_np.world.scenario import paper_scenario
 
 keys = ("actor_lr", "critic_lr", "batch_size", "gamma", "n_envs", "updates_per_step", "total_transitions")
 print(f"{'preset':>9} " + " ".join(f"{k:>17}" for k in keys))
@@ -62,7 +64,7 @@ print(book.save(plots.trajectories(ro), "09_trajectories.png"))
 # few steps. The stand-still episode, stepped:
 
 # %%
-from formation_np.env import FormationEnv
+from formation_np.world.env import FormationEnv
 
 still = FormationEnv(config=cfg.env)
 still.reset(np.random.default_rng(0), random_prob=0.0)
@@ -298,7 +300,7 @@ else:
 #
 # ## Exercises
 # Hints below each exercise; solutions in `chapters/solutions/09_training_results.py`; check
-# with `from formation_np.exercises import check`; exercise 3 is checked by
+# with `from formation_np.book.exercises import check`; exercise 3 is checked by
 # `tests/test_exercises.py`. `tests/test_shipped.py` checks the shipped policy's numbers quoted
 # in this chapter.
 # 1. The cell above read the unicycle run's log. Do the same for the `horizon` run,
@@ -321,4 +323,4 @@ else:
 #    (`python -m formation_np.evaluate --scenario random --episodes 300 --json`, or `rollout` as
 #    above). Sort the failures into collisions (a pair below 0.4 m) and robots that stopped
 #    short (more than 0.1 m off at the end). Which kind dominates?
-#    *Hint:* `formation_np.env.pair_distances(ro.p)` and `ro.desired[-1]`.
+#    *Hint:* `formation_np.world.env.pair_distances(ro.p)` and `ro.desired[-1]`.

@@ -11,7 +11,7 @@
 # # 10 · Beyond the paper: is learning worth it?
 #
 # The paper compares its learned controller with nothing. This chapter puts it next to two
-# classical controllers on the *same* world, observation and metrics (`formation_np.baselines`):
+# classical controllers on the *same* world, observation and metrics (`formation_np.evaluation.baselines`):
 #
 # * **PD + artificial potentials** — the rule-based approach the paper cites,
 #
@@ -37,15 +37,17 @@
 # %%
 import numpy as np
 
-from formation_np import book, plots
-from formation_np.baselines import orca, pd_potential
-from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
-from formation_np.scenario import paper_scenario
-from formation_np.conditions import with_noise
+from formation_np.book import chapter as book
+from formation_np.evaluation import plots
+from formation_np.evaluation.baselines import orca, pd_potential
+from formation_np.evaluation.rollouts import (load_policy, metrics, random_starts, rollout,
+                                              shipped_checkpoint)
+from formation_np.world.scenario import paper_scenario
+from formation_np.evaluation.conditions import with_noise
 
 book.show(orca)
 from formation_np.config import EnvConfig
-from formation_np.observation import observation_slices
+from formation_np.world.observation import observation_slices
 point_cfg = EnvConfig(robot="point", random_headings=False)
 sl = observation_slices(4, "all", "point")
 for gap in (0.5, 1.2):
@@ -93,7 +95,7 @@ print(book.save(fig, "10_noise.png"))
 
 # %%
 from formation_np.config import EnvConfig
-from formation_np.scenario import Scenario
+from formation_np.world.scenario import Scenario
 swap = Scenario(initial_positions=[[-2.0, 0.0], [2.0, 0.0]], offsets=[[2.0, 0.0], [-2.0, 0.0]], initial_headings=[0.0, np.pi])
 env_cfg = EnvConfig(robot="point", random_headings=False)
 ro = rollout(orca(env_cfg), swap, env_cfg, 200)
@@ -103,8 +105,8 @@ print(book.save(plots.trajectories(ro, title="ORCA, exactly head on"), "10_deadl
 # %% [markdown]
 # ## Parts that plug in
 # Rewards, robot models and classical controllers are each one registry, a dict from a name to
-# the implementation: `formation_np.rewards.REWARDS`, `formation_np.robots.ROBOTS` and
-# `formation_np.baselines.CONTROLLERS`. `EnvConfig(reward=..., robot=...)` checks names against
+# the implementation: `formation_np.world.rewards.REWARDS`, `formation_np.world.robots.ROBOTS` and
+# `formation_np.evaluation.baselines.CONTROLLERS`. `EnvConfig(reward=..., robot=...)` checks names against
 # them, so adding one is adding an entry. Here a reward that also charges the effort, and a
 # controller that only steers to its target (the PD law above without the repulsion), run
 # together from the paper's start (`tests/test_plugins.py` does the same). It arrives, but
@@ -112,8 +114,8 @@ print(book.save(plots.trajectories(ro, title="ORCA, exactly head on"), "10_deadl
 # below): what `pd_potential`'s potential term is for.
 
 # %%
-from formation_np.baselines import CONTROLLERS
-from formation_np.rewards import REWARDS
+from formation_np.evaluation.baselines import CONTROLLERS
+from formation_np.world.rewards import REWARDS
 
 
 def effort(env, action, q_old, error):          # Eq. (16) plus an effort cost

@@ -10,8 +10,8 @@
 # %% [markdown]
 # # 11 · Making it fast: from the plain update to the one that trains
 #
-# Chapters 02-05 read the plain reference `formation_np.plain`: one network at a time, a Python
-# loop over agents. It is correct, and slow. `formation_np.maddpg.MADDPG` computes the *same
+# Chapters 02-05 read the plain reference `formation_np.learners.plain`: one network at a time, a Python
+# loop over agents. It is correct, and slow. `formation_np.learners.maddpg.MADDPG` computes the *same
 # numbers* (`tests/test_plain.py`: 20 updates, float64, agreement to $10^{-10}$) faster: in
 # float64 (step 0 below), more in float32 as training runs it, and more again on two cores
 # (step 7); the last cell of the chapter measures all three against the plain update, here. This
@@ -30,10 +30,12 @@ import time
 
 import numpy as np
 
-from formation_np import book, plain, runtime
+from formation_np.book import chapter as book
+from formation_np.learners import plain
+from formation_np import blas_threads as runtime
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG
-from formation_np.replay import Batch
+from formation_np.learners.maddpg import MADDPG
+from formation_np.ml.replay import Batch
 
 ROUNDS, BLOCK = book.budget(5, 2), book.budget(40, 3)
 
@@ -160,7 +162,7 @@ ab("soft update: temporaries -> scratch buffer", soft_new, soft_buf)
 # ## 5. BLAS threads
 # OpenBLAS splits each product over all cores. For these small matrices the threads' start-up
 # and synchronisation cost more than they save, and on a busy machine a thread that waits for a
-# core stalls the whole product. `formation_np.book` (and every CLI) asks for one thread. Here
+# core stalls the whole product. `formation_np.book.chapter` (and every CLI) asks for one thread. Here
 # the float32 update, as training runs it, with two threads and with one, in blocks (the thread
 # count is set before each block, and the block's first update, which wakes or parks the
 # threads, is not timed). What it shows depends on the machine's load: on a busy machine two
@@ -187,7 +189,7 @@ else:
 # pass instead of two. In isolation that saves the overhead of one pass:
 
 # %%
-from formation_np.optim import Adam
+from formation_np.ml.optim import Adam
 
 banks = [np.zeros((n, 5_000), np.float32) for n in (4, 12)]       # critics, approximators
 grads = [rng.standard_normal(b.shape).astype(np.float32) for b in banks]
@@ -215,7 +217,7 @@ ab("Adam: two banks -> one flat block", lambda: [o.step(g) for o, g in zip(opts,
 # * the rest of the update reads no approximator but the *target* approximators, once: their
 #   mean actions are the $a'_j$ of the critic target, Eq. (13).
 #
-# So `formation_np.parallel.ParallelMADDPG` gives the approximators' whole part to a second
+# So `formation_np.learners.worker.ParallelMADDPG` gives the approximators' whole part to a second
 # process, the means of Eq. (13) included: it computes them first and hands them back, and
 # after that this process reads no approximator array at all, so the worker may step and
 # soft-update them whenever it likes. Meanwhile this process runs the critics and the actors.
@@ -230,10 +232,10 @@ ab("Adam: two banks -> one flat block", lambda: [o.step(g) for o, g in zip(opts,
 # threads mostly take turns; the benchmark measured the same split with a thread slower than
 # with a process, 3.84 against 2.88 ms an update (`benchmarks/README.md`).
 #
-# The update as this process runs it (the worker's loop is `formation_np.parallel.serve`):
+# The update as this process runs it (the worker's loop is `formation_np.learners.worker.serve`):
 
 # %%
-from formation_np.parallel import ParallelMADDPG
+from formation_np.learners.worker import ParallelMADDPG
 
 book.show(ParallelMADDPG.update)
 
@@ -313,8 +315,8 @@ for name, ratio in headline.items():
 assert all(r > 0 for r in headline.values())
 
 # %% [markdown]
-# In the fast update these steps are confined to `formation_np.nn`, `formation_np.maddpg` and
-# (step 7) `formation_np.parallel`:
+# In the fast update these steps are confined to `formation_np.ml.nn`, `formation_np.learners.maddpg` and
+# (step 7) `formation_np.learners.worker`:
 # the with-ones inputs go through the update's phases (`MADDPG.prepare`, `MADDPG.critic_gradient`
 # and its siblings, on `MLP.forward_ones`), and the methods a user calls (`critic_loss`,
 # `actor_loss`, ...) take plain observations. Two more tricks live
@@ -339,7 +341,7 @@ assert all(r > 0 for r in headline.values())
 # 3. In `ParallelMADDPG.update` (listed in step 7), move `self.worker.means(...)` to just after
 #    `go(...)`, ahead of the three forward passes. Do the numbers still agree? Is it slower,
 #    and by about how much? *Hint:* `python -m formation_np.bench --quick` before and after
-#    (and `git checkout formation_np/parallel.py` after), or, without editing the library,
+#    (and `git checkout formation_np/learners/worker.py` after), or, without editing the library,
 #    wrap the worker's `go` so that it waits for the means at once, as the solution does. The
 #    worker needs the time of one target forward pass of 12 networks to make the means.
 #

@@ -21,19 +21,20 @@
 #
 # | idea | module | why |
 # |---|---|---|
-# | an observation that does not depend on N or on the robots' numbering | `env.py` (`observation="nearest"`) | a network's input width cannot change with N |
-# | one actor for all robots (parameter sharing) | `shared.py` | identical robots can share one policy |
-# | a critic over the robot's neighbourhood, and one shared approximator of a neighbour's policy | `shared.py`, `plain_shared.py` | the joint critic's input grows with N, and N(N-1) approximators with N² |
-# | training over a distribution of tasks | `tasks.py` | a network only generalises over what its data varies |
+# | an observation that does not depend on N or on the robots' numbering | `world/observation.py` (`observation="nearest"`) | a network's input width cannot change with N |
+# | one actor for all robots (parameter sharing) | `learners/parameter_sharing.py` | identical robots can share one policy |
+# | a critic over the robot's neighbourhood, and one shared approximator of a neighbour's policy | `learners/parameter_sharing.py`, `learners/plain_shared.py` | the joint critic's input grows with N, and N(N-1) approximators with N² |
+# | training over a distribution of tasks | `world/tasks.py` | a network only generalises over what its data varies |
 #
 # First, what goes wrong without them.
 
 # %%
 import numpy as np
 
-from formation_np import book, plots
-from formation_np.evaluate import evaluate_policy, load_policy, shipped_checkpoint
-from formation_np.scenario import Scenario, paper_scenario
+from formation_np.book import chapter as book
+from formation_np.evaluation import plots
+from formation_np.evaluation.rollouts import evaluate_policy, load_policy, shipped_checkpoint
+from formation_np.world.scenario import Scenario, paper_scenario
 
 horizon, hcfg, _ = load_policy(shipped_checkpoint("horizon"))
 n_starts = book.budget(40, 8)                          # random starts per formation (seed 0)
@@ -75,8 +76,8 @@ for name, sc in (("square", square), ("diamond", diamond)):
 
 # %%
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv
-from formation_np.observation import observation_slices
+from formation_np.world.env import FormationEnv
+from formation_np.world.observation import observation_slices
 
 three = Scenario(initial_positions=[[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]],
                  offsets=[[0.0, 1.0], [1.5, 1.0], [-1.5, 1.0]], reference_velocity=[0.1, 0.0, 0.0])
@@ -178,11 +179,11 @@ print(f"c = reward_scale = {general_cfg.reward_scale}, gamma = {general_cfg.gamm
       f"a collision ends the episode: {general_cfg.env.collision_ends_episode}")
 
 # %% [markdown]
-# Here is the whole update, written plainly (`formation_np/plain_shared.py`; the fast
-# `formation_np.shared.SharedMADDPG` computes the same numbers to 1e-10, `tests/test_shared.py`):
+# Here is the whole update, written plainly (`formation_np/learners/plain_shared.py`; the fast
+# `formation_np.learners.parameter_sharing.SharedMADDPG` computes the same numbers to 1e-10, `tests/test_shared.py`):
 
 # %%
-from formation_np import plain_shared
+from formation_np.learners import plain_shared
 
 book.show(plain_shared.critic_input)
 book.show(plain_shared.update)
@@ -196,8 +197,8 @@ book.show(plain_shared.update)
 # (`python -m formation_np.bench --learner shared|per_agent --agents N` prints the full table):
 
 # %%
-from formation_np.bench import time_learner
-from formation_np.shared import critic_width
+from formation_np.training.bench import time_learner
+from formation_np.learners.parameter_sharing import critic_width
 
 steps = book.budget(40, 5)
 t = {L: time_learner(L, 4, steps, warmup=5)["update_ms_median"] for L in ("per_agent", "shared")}
@@ -221,7 +222,7 @@ print(f"a critic row: per-agent {4 * (O_joint + 2)} numbers (N (O + A), O = {O_j
 # ## 3. Training over a distribution of tasks
 #
 # The observation *can* express any formation; the data must *show* it many.
-# `formation_np.tasks` draws, for every episode of every environment: N; a shape (random
+# `formation_np.world.tasks` draws, for every episode of every environment: N; a shape (random
 # points, a polygon, a line, a grid, a wedge), centred, scaled to a random spacing between its
 # closest targets and turned by any angle; a start (uniform, one close pair, or a hard family
 # of chapter 10: antipodal, abreast, cluster, permuted targets); a reference that moves in some
@@ -249,7 +250,7 @@ print(f"noise in {tasks.noise_prob:.0%} (sensing up to {tasks.sense_noise_max} m
 # %%
 import matplotlib.pyplot as plt
 
-from formation_np.tasks import random_offsets
+from formation_np.world.tasks import random_offsets
 
 fig, axes = plt.subplots(1, 6, figsize=(13, 2.5))
 draw = np.random.default_rng(4)
@@ -261,8 +262,8 @@ fig.tight_layout()
 print(book.save(fig, "12_random_formations.png"))
 
 # %% [markdown]
-# The loop is Algorithm 1 on robots instead of agents (`formation_np/loop.py`, the same as the
-# per-agent learner's; this learner's parts are `formation_np/train_shared.py`): act
+# The loop is Algorithm 1 on robots instead of agents (`formation_np/training/loop.py`, the same as the
+# per-agent learner's; this learner's parts are `formation_np/learners/shared.py`): act
 # with the one actor plus noise, step every world, store each robot's transition with its
 # neighbourhood, start ended worlds on new tasks, update. Budgets count robot-transitions.
 # A short run of it here (its time printed; 20 s on the busy development machine at full budget);
@@ -270,7 +271,7 @@ print(book.save(fig, "12_random_formations.png"))
 # (see `figures/general.md`).
 
 # %%
-from formation_np.train import train
+from formation_np.training.harness import train
 
 smoke = general_cfg.replace(total_transitions=book.budget(30_000, 3_000), warmup=2_000,
                             batch_size=256, hidden=(32, 32), eval_every=10**9, n_envs=6)
@@ -288,8 +289,8 @@ print(f"{len(res.episodes)} episodes of random tasks, {res.agent.updates} update
 # %%
 from pathlib import Path
 
-from formation_np.evaluate import metrics, random_starts, rollout
-from formation_np.scenario import load_scenario
+from formation_np.evaluation.rollouts import metrics, random_starts, rollout
+from formation_np.world.scenario import load_scenario
 
 general, gcfg, _ = load_policy(shipped_checkpoint("general"))
 folder = Path(shipped_checkpoint("general")).parent.parent / "scenarios"
@@ -334,11 +335,11 @@ for name, sc in cases.items():
 # One policy for *any* formation means any formation like those it was trained on. Its
 # checkpoint keeps the task distribution it was trained on (`TaskConfig`, printed in section 3),
 # and `python -m formation_np.evaluate` warns, in one line on stderr, when a formation's N or
-# its closest spacing lies outside it (`formation_np.evaluate.outside_training`). Regular
+# its closest spacing lies outside it (`formation_np.evaluation.rollouts.outside_training`). Regular
 # polygons inside and outside:
 
 # %%
-from formation_np.evaluate import outside_training
+from formation_np.evaluation.rollouts import outside_training
 
 
 def polygon(n: int, side: float) -> Scenario:
@@ -363,7 +364,7 @@ for n, side in ((2, 1.5), (5, 1.2), (8, 1.2), (12, 1.2), (4, 0.7), (4, 4.0)):
 #
 # ## 6. Your own formation
 #
-# A formation is a scenario file (the format: `formation_np/scenario.py` and the README). For
+# A formation is a scenario file (the format: `formation_np/world/scenario.py` and the README). For
 # random or hard starts it needs only its offsets; the start is drawn. Draw one — an arrow of
 # six robots, 1.2 m apart — write it, and run `general` and ORCA on it:
 
@@ -410,7 +411,7 @@ print(f"the same from the shell: python -m formation_np.evaluate --policy genera
 #
 # ## Exercises
 # Solutions in `chapters/solutions/12_one_controller.py`; check an answer with
-# `formation_np.exercises.check("12.1", answer)`.
+# `formation_np.book.exercises.check("12.1", answer)`.
 # 1. The local observation with $k = 1$: build a world of at least three robots with
 #    `k_nearest=1`, move them so that robot 1's nearest neighbour changes, and show that its one
 #    slot always holds the nearest robot. Answer: `(positions, observations)`, the robots'
@@ -427,7 +428,7 @@ print(f"the same from the shell: python -m formation_np.evaluate --policy genera
 #    *Hint:* `SharedMADDPG.critic_target(batch)`; fill a `NeighbourhoodReplay` from a few
 #    random steps of a `FormationEnv` with the local observation (`add_world`); what do the
 #    networks' output layers start at (chapter 02)?
-# 3. Time the shared update at N = 2, 4, 6, 8 (`formation_np.bench.time_learner`), the same
+# 3. Time the shared update at N = 2, 4, 6, 8 (`formation_np.training.bench.time_learner`), the same
 #    work per robot at every N, and decide from your numbers whether it grows linearly or
 #    quadratically in N. Answer: `(Ns, ms, "linear" or "quadratic")`.
 #    *Hint:* the shared learner's minibatch holds 256 N robot-rows here; fit

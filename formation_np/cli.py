@@ -14,14 +14,16 @@ never a traceback, and never a silently wrong result. The pieces:
   (a temporary file renamed over the target) and never through a symlink planted at the target
   (:func:`open_nofollow` for the logs a run appends to);
 * :func:`dumps` — JSON with ``null`` where a number is NaN or infinite (``NaN`` is not JSON);
+  :func:`print_report` — a result as one JSON object or one ``key: value`` line an entry;
 * :func:`read_regular_file` — a small input file, refused if it is a FIFO, a device or too big;
-* :func:`check_rollout_budget`, :func:`check_memory` — refuse, before allocating, a command
-  whose estimated memory or work exceeds the bounds below.
+* :func:`check_memory` (and :func:`formation_np.evaluation.rollouts.check_rollout_budget`, beside
+  the rollouts it bounds) — refuse, before allocating, a command whose estimated memory or work
+  exceeds the bounds below.
 
 Bounds (documented here, said again in each error):
 
 * ``MAX_ROLLOUT_BYTES`` = 2 GiB: the estimated peak memory of a command's evaluation rollouts
-  (:func:`formation_np.evaluate.rollout_memory`: the records of a batch, about 145 bytes per
+  (:func:`formation_np.evaluation.rollouts.rollout_memory`: the records of a batch, about 145 bytes per
   robot and step with the metrics' work on them, and one step's O(B N (N + O)) work);
 * ``MAX_AGENT_STEPS`` = 10^9 robot-steps in one command's rollouts (about 15 minutes at the
   measured ~1.2 M agent-steps/s);
@@ -71,7 +73,7 @@ def guard(prog: str, body, *args, **kwargs) -> int:
     into one line on stderr and exit 2: ValueError and TypeError (the library's answer to a bad
     argument), OSError (a path that cannot be read or written: the message names the path),
     RecursionError (absurdly deep JSON). A stop the command did not handle itself (Ctrl-C, or a
-    :class:`formation_np.resume.TrainingStopped` with its ``signum``) is one line ``stopped: ...``
+    :class:`formation_np.training.resume.TrainingStopped` with its ``signum``) is one line ``stopped: ...``
     and exit 128 + the signal's number, as a shell reports it."""
     try:
         return body(*args, **kwargs)
@@ -140,8 +142,8 @@ def seed(text: str) -> int:
 
 
 def blas_threads(text: str) -> int:
-    """--blas-threads: an integer in [1, ``formation_np.runtime.MAX_BLAS_THREADS``] (256)."""
-    from formation_np.runtime import MAX_BLAS_THREADS
+    """--blas-threads: an integer in [1, ``formation_np.blas_threads.MAX_BLAS_THREADS``] (256)."""
+    from formation_np.blas_threads import MAX_BLAS_THREADS
     return int_in(1, MAX_BLAS_THREADS)(text)
 
 
@@ -227,33 +229,17 @@ def dumps(obj, **kwargs) -> str:
     return json.dumps(finite_or_none(obj), allow_nan=False, **kwargs)
 
 
+def print_report(d: dict, as_json: bool) -> None:
+    """One JSON object, or one 'key: value' line per entry (the CLIs' two output forms)."""
+    if as_json:
+        print(dumps(d))           # strict JSON: NaN and infinities are written as null
+    else:
+        width = max(map(len, d)) + 2
+        for key, v in d.items():
+            print(f"{key:>{width}}: {v}")
+
+
 # ---- bounds ------------------------------------------------------------------------------------
-def check_rollout_budget(episodes: int, steps: int, n_agents: int, what: str = "--episodes x --steps",
-                         obs_dim: int | None = None, batch: int | None = None,
-                         policy_work: int = 0) -> None:
-    """Refuse rollouts whose estimated memory (:func:`formation_np.evaluate.rollout_memory`:
-    the records and what the metrics and one step keep, with ``obs_dim`` numbers a robot's
-    observation, default the widest one of N robots, ``batch`` rollouts run at once, default
-    all, and ``policy_work`` of :data:`formation_np.evaluate.POLICY_WORK`) would exceed
-    ``MAX_ROLLOUT_BYTES`` (or :func:`memory_bound`, if lower), or whose work would exceed
-    ``MAX_AGENT_STEPS`` robot-steps (see the module docstring).
-    ValueError names ``what``, what it would take and the bound."""
-    from formation_np.evaluate import rollout_memory      # (evaluate imports this module)
-    robot_steps = int(episodes) * (int(steps) + 1) * int(n_agents)
-    width = 4 * int(n_agents) + 4 if obs_dim is None else int(obs_dim)
-    need = rollout_memory(episodes, steps, n_agents, width, batch, policy_work)
-    bound = min(MAX_ROLLOUT_BYTES, memory_bound())
-    if need > bound:
-        runs = "" if batch is None or int(batch) >= int(episodes) else f", {batch} at a time"
-        raise ValueError(f"{what}: {episodes} rollouts of {steps} steps of {n_agents} robots{runs} "
-                         f"would take about {need / GiB:.1f} GiB of memory; the bound is "
-                         f"{bound / GiB:.1f} GiB (formation_np.cli.MAX_ROLLOUT_BYTES): ask for "
-                         "fewer rollouts or steps")
-    if robot_steps > MAX_AGENT_STEPS:
-        raise ValueError(f"{what}: {robot_steps:.3g} robot-steps exceed the bound of "
-                         f"{MAX_AGENT_STEPS:.0e} (formation_np.cli.MAX_AGENT_STEPS)")
-
-
 def memory_bound() -> int:
     """The largest estimated memory a training run may ask for, bytes: ``MAX_MEMORY_FRACTION``
     of the physical memory, at most ``MAX_MEMORY_BYTES``."""

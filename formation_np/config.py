@@ -7,14 +7,15 @@ paper's Table I as the ``paper`` preset.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+import json
+from dataclasses import asdict, dataclass, fields, replace
 
 # registries (name -> implementation) that grow when a user adds a reward, a robot model or a
 # learner (formation_np.learners: each learner checks the settings it reads)
 from formation_np import learners
-from formation_np.observation import OBSERVATIONS, observation_name
-from formation_np.rewards import REWARDS
-from formation_np.robots import ROBOTS
+from formation_np.world.observation import OBSERVATIONS, observation_name
+from formation_np.world.rewards import REWARDS
+from formation_np.world.robots import ROBOTS
 
 COLLISION_RULES = ("deepening", "literal", "radius")
 #: the learners registered when this module was imported (formation_np.learners.names())
@@ -127,10 +128,10 @@ class EnvConfig:
     """What robot i observes (open decision 5), always in the frame of its reference estimate, so a policy
     works for a shifted or rotated formation. "paper": own state and the error to the own desired
     position; "all": plus relative positions and velocities of the other robots (see the
-    table in ``formation_np.observation``); "nearest": the same for any number of robots and any numbering
+    table in ``formation_np.world.observation``); "nearest": the same for any number of robots and any numbering
     (issue: one controller for any formation): own state, own error, the desired point's velocity
     and the ``k_nearest`` other robots in order of distance, padded and masked (the second table
-    in ``formation_np.observation``). The old names "neighbours" (for "all") and "local" (for
+    in ``formation_np.world.observation``). The old names "neighbours" (for "all") and "local" (for
     "nearest") are accepted and stored under the new ones."""
     own_state: bool = True
     """"nearest" observation only: whether robot i observes its own motion, its velocity state
@@ -147,14 +148,14 @@ class EnvConfig:
     motion too; with ``own_state=False``, "absolute" leaves it out of the observation entirely."""
     k_nearest: int = 3
     """k of the "nearest" observation: how many of the nearest other robots a robot sees (and the
-    shared learner's critic reads, formation_np.shared). Three sees every neighbour that can
+    shared learner's critic reads, formation_np.learners.parameter_sharing). Three sees every neighbour that can
     close in within one step in a formation of eight (measured: more costs update time, see
     ``figures/general.md``); with fewer than k others the empty slots are zeros, masked 0."""
     random_start_prob: float = 0.75
     """Fraction of resets that draw a random start instead of the scenario's (training)."""
     random_half_width: float = 2.5
     """Random starts are uniform in [-w, w]^2, m, with w at least this; the box grows to hold
-    the targets and ``random_density`` (:func:`formation_np.scenario.start_box`)."""
+    the targets and ``random_density`` (:func:`formation_np.world.scenario.start_box`)."""
     random_density: float = 0.32
     """Most robots per m^2 of a random start: the box of random starts grows with N so that N
     robots stand no denser (0.32: eight robots in the 5 m box, the densest random start of
@@ -378,7 +379,7 @@ TASK_FORMATIONS = ("", "paper")
 @dataclass(frozen=True)
 class TaskConfig:
     """The distribution of tasks the shared learner trains on (``TrainConfig.learner="shared"``,
-    :mod:`formation_np.tasks`): every episode of every environment draws a formation, a start,
+    :mod:`formation_np.world.tasks`): every episode of every environment draws a formation, a start,
     a reference and its motion, and the noise, from here. Each field is one randomisation; its
     A/B is in ``figures/general.md``."""
 
@@ -405,7 +406,7 @@ class TaskConfig:
     """Smallest distance between two targets, drawn uniformly in this range, cm (integers, so
     the field stays a tuple of ints: 90..300 cm; the paper's square has 300, the shipped files 100-150)."""
     hard_start_prob: float = 0.3
-    """Fraction of starts drawn from the hard families of :mod:`formation_np.hard_starts`
+    """Fraction of starts drawn from the hard families of :mod:`formation_np.world.hard_starts`
     (antipodal, abreast, cluster, permuted targets) instead of uniformly in the box; the close-pair
     starts of ``EnvConfig.close_pair_prob`` apply to the uniform ones."""
     moving_prob: float = 0.5
@@ -581,22 +582,22 @@ class TrainConfig:
     lr_end: float = 1.0
     """The learning rates decay linearly from their values above to this fraction of them over
     ``total_transitions`` (1.0: constant, as every per-agent preset; the schedule is
-    ``ActorCritic.set_progress``, driven by formation_np.loop). Only the shared learner reads
+    ``ActorCritic.set_progress``, driven by formation_np.training.loop). Only the shared learner reads
     it, whose checkpoints swing with constant rates (figures/general.md); with
     ``learner="per_agent"`` any other value is refused, not ignored."""
     learner: str = "per_agent"
     """A name of the learner registry (formation_np.learners); both built-in ones are MADDPG with
     policy estimation. "per_agent" (called "maddpg" before issue 29; the old name is accepted
     and stored as "per_agent"): the paper's learner, one actor, critic and N - 1 approximators per robot
-    (formation_np.maddpg), for one formation of fixed N; "shared": one actor, one neighbourhood
-    critic and one approximator for all robots (formation_np.shared), trained over the task
+    (formation_np.learners.maddpg), for one formation of fixed N; "shared": one actor, one neighbourhood
+    critic and one approximator for all robots (formation_np.learners.parameter_sharing), trained over the task
     distribution ``tasks`` with the "nearest" observation, for any formation and any N."""
     tasks: TaskConfig = TaskConfig()
     """The task distribution of the shared learner (unused by "per_agent")."""
     processes: int = 2
     """1: the whole update in this process; 2: the approximators' update, Eq. (12), and their
     targets' means of Eq. (13) in a worker process on a second core, beside the critics' and
-    actors' (formation_np.parallel; either learner). The results are the same bit for bit;
+    actors' (formation_np.learners.worker; either learner). The results are the same bit for bit;
     only the speed differs (and the machine needs two cores to gain)."""
 
     def __post_init__(self):
@@ -673,7 +674,7 @@ PRESETS = {
                            env=EnvConfig(robot="unicycle", a_max=3.0, action="velocity",
                                          reward="progress", error_weight=0.5, accel_weight=0.5,
                                          collision_ends_episode=False, close_pair_prob=0.25)),
-    # one controller for any formation (formation_np.shared, formation_np.tasks): the horizon
+    # one controller for any formation (formation_np.learners.parameter_sharing, formation_np.world.tasks): the horizon
     # preset's world with the "nearest" observation and the literal collision rule, one shared
     # learner, trained over random formations of 3-8 robots, hard starts, moving references and
     # noise in a quarter of the episodes; the observation carries none of the robot's own motion
@@ -710,3 +711,22 @@ def preset(name: str) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     return PRESETS[name]
+
+
+def config_to_json(cfg: TrainConfig) -> str:
+    """``cfg`` as JSON, keys sorted (a checkpoint's ``config_json``, the worker's start message)."""
+    return json.dumps(asdict(cfg), sort_keys=True)
+
+
+def config_from_json(text: str) -> TrainConfig:
+    """The TrainConfig written by :func:`config_to_json` (every field type-checked again)."""
+    d = json.loads(text)
+    if not isinstance(d, dict) or not isinstance(d.get("env"), dict):
+        raise ValueError("the configuration must be a JSON object with an 'env' object")
+    env = dict(d.pop("env"))
+    tasks = dict(d.pop("tasks", None) or {})
+    for key, holder in (("leaders", env), ("hidden", d), ("spacing", tasks), ("large_spacing", tasks),
+                        ("large_sizes", tasks)):
+        if isinstance(holder.get(key), list):
+            holder[key] = tuple(holder[key])
+    return TrainConfig(env=EnvConfig(**env), tasks=TaskConfig(**tasks), **d)

@@ -50,7 +50,7 @@ def closest_approach_step(ro) -> int:
     """The 'avoiding each other' moment of Fig. 9: the smallest pair distance while the robots
     are under way, among pairs that did not *start* inside the safe distance (robots 2 and 4 of
     the paper start 0.49 m apart, which would otherwise win at t = 0)."""
-    from formation_np.env import pair_distances
+    from formation_np.world.env import pair_distances
     d = pair_distances(ro.p[:, 0])                                     # (T+1, N, N)
     d = np.where(d[0] < 0.6, np.inf, d).min(axis=(1, 2))
     moving = np.linalg.norm(ro.vel[:, 0], axis=-1).max(1) > 0.1
@@ -62,8 +62,8 @@ def _train(args, run_dir: Path, argv) -> int:
     """--train: the policy's preset trained into ``run_dir`` as the train CLI does it (BLAS
     threads, exit codes 3 / 4 / 128 + signal, the line saying how to go on); 0 when done."""
     from formation_np.config import preset
-    from formation_np.runtime import cli_default
-    from formation_np.train import train_for_cli
+    from formation_np.blas_threads import cli_default
+    from formation_np.training.harness import train_for_cli
     cli_default(None)                # one BLAS thread: the approximators' worker has the other core
     words = list(sys.argv[1:] if argv is None else argv)
     again = shlex.join(["python", "-m", "formation_np.reproduce", *words]
@@ -98,10 +98,11 @@ def main(argv=None) -> int:
     cli.file_backend()   # files only, chosen here and not at import (notebooks keep inline)
     import matplotlib.pyplot as plt
 
-    from formation_np import plots
-    from formation_np.evaluate import EVAL_SECONDS, load_policy, rollout, shipped_checkpoint
-    from formation_np.scenario import paper_scenario
-    from formation_np.train import episode_rewards
+    from formation_np.evaluation import plots
+    from formation_np.evaluation.rollouts import (EVAL_SECONDS, load_policy, rollout,
+                                                  shipped_checkpoint)
+    from formation_np.world.scenario import paper_scenario
+    from formation_np.training.harness import episode_rewards
 
     out = cli.output_dir(args.out)
     wanted = FIGURES[:-1] if args.fig == "all" else [args.fig]

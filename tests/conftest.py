@@ -31,7 +31,7 @@ matplotlib.use("Agg")
 
 # one BLAS thread, as the CLIs and the chapters run: training's second process (the
 # approximators' worker) has the other core, and warns otherwise
-from formation_np import runtime  # noqa: E402
+from formation_np import blas_threads as runtime  # noqa: E402
 
 runtime.set_threads(1)
 
@@ -97,9 +97,9 @@ def refused(capsys):
 def no_pass_fds(monkeypatch):
     """A system where processes cannot be handed descriptors: as on Windows, where CPython's
     Popen *asserts* that pass_fds is empty (an AssertionError, not an OSError), so the
-    approximators' worker (formation_np.parallel) cannot start."""
+    approximators' worker (formation_np.learners.worker) cannot start."""
     import subprocess
-    from formation_np import parallel
+    from formation_np.learners import worker as parallel
     real = subprocess.Popen
 
     def windows_popen(*args, **kw):

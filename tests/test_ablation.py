@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from formation_np import ablation
+from formation_np.evaluation import ablation
 
 ABL = ["--preset", "smoke", "--seeds", "1", "--jobs", "1"]
 
@@ -88,7 +88,7 @@ def test_a_stop_stops_every_training_and_says_how_to_go_on(tmp_path, name):
     proc = subprocess.Popen([sys.executable, "-m", "formation_np.ablation", *ABL[:4], "--jobs", "2",
                              "--transitions", "400000", "--out", str(out), "--json",
                              str(tmp_path / "a.json"), "--figure", str(tmp_path / "a.png")],
-                            cwd=Path(ablation.__file__).resolve().parents[1], stdout=subprocess.PIPE,
+                            cwd=Path(ablation.__file__).resolve().parents[2], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().startswith("started") and proc.stdout.readline().startswith("started")

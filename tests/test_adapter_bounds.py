@@ -12,7 +12,7 @@ pytest.importorskip("gymnasium")
 pytest.importorskip("pettingzoo")
 
 from formation_np.pettingzoo import parallel_env  # noqa: E402
-from formation_np.scenario import MAX_COORD, paper_scenario  # noqa: E402
+from formation_np.world.scenario import MAX_COORD, paper_scenario  # noqa: E402
 from formation_np.vector import observation_bounds, robot_speed, vector_env  # noqa: E402
 
 WORLDS = [dict(preset="horizon"), dict(preset="unicycle"), dict(preset="point"),

@@ -4,10 +4,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formation_np.baselines import _closest_feasible, orca, pd_potential
+from formation_np.evaluation.baselines import _closest_feasible, orca, pd_potential
 from formation_np.config import EnvConfig
-from formation_np.evaluate import metrics, rollout
-from formation_np.scenario import Scenario
+from formation_np.evaluation.rollouts import metrics, rollout
+from formation_np.world.scenario import Scenario
 
 
 @pytest.mark.parametrize("robot", ["point", "unicycle"])
@@ -72,7 +72,7 @@ def test_feedforward_removes_the_tracking_lag(robot, vel):
     """Without feed-forward ORCA settles where kp e = v_d (a lag |v_d| / kp, here 0.1-0.16 m,
     at or above the 0.1 m success tolerance) and PD where kp e = kd v_d; with the desired
     point's velocity fed forward both end far inside the tolerance."""
-    from formation_np.baselines import ReferenceFeedForward, desired_point_velocity
+    from formation_np.evaluation.baselines import ReferenceFeedForward, desired_point_velocity
     sc = _far_apart_moving(vel)
     cfg = EnvConfig(robot=robot, random_headings=False)
     steps = 200                                                   # 40 s
@@ -88,7 +88,7 @@ def test_feedforward_removes_the_tracking_lag(robot, vel):
 
 
 def test_feedforward_checks_its_shape_and_counts_steps():
-    from formation_np.baselines import ReferenceFeedForward
+    from formation_np.evaluation.baselines import ReferenceFeedForward
     cfg = EnvConfig(robot="point", random_headings=False)
     obs = np.zeros((3, 2, 8))                     # point robots, N = 2: O = 8
     with pytest.raises(ValueError, match="feedforward"):
@@ -108,7 +108,7 @@ def test_pd_potential_is_finite_for_robots_at_the_same_point():
     # all zeros (every relative position 0): no NaN, no warning, and coincident robots add no push
     import warnings
 
-    from formation_np.env import observation_slices
+    from formation_np.world.env import observation_slices
     cfg = EnvConfig(robot="point", random_headings=False)
     sl = observation_slices(4, "all", "point")
     obs = np.zeros((1, 4, 4 + 4 * 3))
@@ -124,7 +124,7 @@ def test_pd_potential_is_finite_for_robots_at_the_same_point():
 def test_baseline_world_of_every_preset_is_a_valid_world():
     # every observation option of a learned policy's world is reset for the baselines (the
     # general preset's absolute neighbour velocities once made baseline_world raise)
-    from formation_np.baselines import baseline_world
+    from formation_np.evaluation.baselines import baseline_world
     from formation_np.config import PRESETS
     for name, cfg in PRESETS.items():
         w = baseline_world(cfg.env)

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from formation_np import bench
+from formation_np.training import bench
 
 
 def test_agents_alone_times_the_per_agent_learner_at_that_size(capsys):

@@ -8,9 +8,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from formation_np import checkpoint
-from formation_np.config import preset
-from formation_np.maddpg import MADDPG
+from formation_np.training import checkpoint
+from formation_np.config import config_to_json, preset
+from formation_np.learners.maddpg import MADDPG
 
 CFG = preset("smoke").replace(hidden=(8, 8))
 N, O = 4, 16
@@ -94,7 +94,7 @@ def test_mistyped_metadata_is_refused(tmp_path, good, meta):
 @pytest.mark.parametrize("change", [{"gamma": "x"}, {"hidden": [1.5]}, {"batch_size": True},
                                     {"policy_estimation": "False"}, {"no_such_field": 1}, {"env": 3}])
 def test_mistyped_configuration_is_refused(tmp_path, good, change):
-    d = json.loads(checkpoint.config_to_json(CFG))
+    d = json.loads(config_to_json(CFG))
     d.update(change)
     path = rewrite(good, tmp_path / "c2.npz", change={"config_json": np.array(json.dumps(d))})
     with pytest.raises(ValueError, match="configuration"):
@@ -176,9 +176,9 @@ def test_a_garbage_npy_header_names_the_file_and_the_member(tmp_path):
     ValueError that names the checkpoint file and the member, not NumPy's bare message."""
     import zipfile as _zip
 
-    from formation_np import checkpoint as ck
+    from formation_np.training import checkpoint as ck
     from formation_np.config import preset as _preset
-    from formation_np.maddpg import MADDPG as _M
+    from formation_np.learners.maddpg import MADDPG as _M
     cfg = _preset("smoke")
     agent = _M(4, 20, 2, cfg, np.random.default_rng(0))
     good = ck.save(tmp_path / "good.npz", agent.arrays(), cfg, {"n_agents": 4, "obs_dim": 20})
@@ -230,7 +230,7 @@ def test_weights_at_the_bound_load_and_act_without_overflow(tmp_path, good, agen
 def _actor_actions(stack, obs):
     """tanh(mu_i(o_i)) of every agent's network in the stacked actors ``stack``, computed with
     the plain reference one network at a time: obs (B, N, O) -> (B, N, A)."""
-    from formation_np import plain
+    from formation_np.learners import plain
     return np.stack([np.tanh(plain.forward(plain.from_stack(stack, i), obs[:, i])[0])
                      for i in range(obs.shape[1])], axis=1)
 
@@ -243,7 +243,7 @@ def test_the_deployed_policy_is_the_one_the_config_names(tmp_path, deploy_target
     (``evaluate.load_policy``) and the one ``export_policy`` ships are the target actors mu'_i
     when it is True and the live actors mu_i when it is False. Catches: the live actors deployed
     (or exported) when the config asks for the target ones."""
-    from formation_np.evaluate import load_policy
+    from formation_np.evaluation.rollouts import load_policy
     cfg = CFG.replace(dtype="float64", deploy_target_actor=deploy_target)
     rng = np.random.default_rng(5)
     ag = MADDPG(N, O, 2, cfg, rng)

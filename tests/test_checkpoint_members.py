@@ -6,7 +6,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from formation_np import checkpoint
+from formation_np.training import checkpoint
 from formation_np.config import preset
 
 

@@ -314,8 +314,8 @@ def _setup(tmp_path, setup):
         os.mkfifo(path)
     elif kind == "nan":                       # the shipped general policy, its weights NaN
         import numpy as np
-        from formation_np import checkpoint
-        from formation_np.evaluate import shipped_checkpoint
+        from formation_np.training import checkpoint
+        from formation_np.evaluation.rollouts import shipped_checkpoint
         arrays, cfg, meta = checkpoint.load(shipped_checkpoint("general"))
         checkpoint.save(path, {k: np.full_like(v, np.nan) for k, v in arrays.items()}, cfg, meta)
     elif kind == "link":
@@ -375,12 +375,12 @@ def _blocked_reading_stdin(pid: int) -> bool:
 
 
 def test_the_worker_module_run_by_hand_ends_at_ctrl_c(tmp_path):
-    """``python -m formation_np.parallel 1`` typed in a terminal: stdin stays open and
+    """``python -m formation_np.learners.worker 1`` typed in a terminal: stdin stays open and
     descriptor 1 is open. It must either refuse at once (exit 2, "not a command") or, while it
     waits for a start message, end at a Ctrl-C (SIGINT) within a few seconds."""
     import signal
     import time
-    proc = subprocess.Popen([sys.executable, "-m", "formation_np.parallel", "1"],
+    proc = subprocess.Popen([sys.executable, "-m", "formation_np.learners.worker", "1"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     try:

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from formation_np import bench, evaluate, runtime, train
+from formation_np import blas_threads as runtime
+from formation_np.training import bench, harness as train
+from formation_np.evaluation import rollouts as evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,10 +3,10 @@ starts, and evaluate_policy (the CLI's recipe) is run_condition of its flags."""
 import numpy as np
 import pytest
 
-from formation_np.conditions import Condition, random_starts, shift_starts
+from formation_np.evaluation.conditions import Condition, random_starts, shift_starts
 from formation_np.config import preset
-from formation_np.evaluate import evaluate_policy, run_condition
-from formation_np.scenario import paper_scenario
+from formation_np.evaluation.rollouts import evaluate_policy, run_condition
+from formation_np.world.scenario import paper_scenario
 
 ENV = preset("unicycle").env
 KEYS = ("success_rate", "final_error_mean", "min_pair_distance", "control_effort_mean")

@@ -6,7 +6,7 @@ from dataclasses import fields
 
 import pytest
 
-from formation_np import train as train_mod
+from formation_np.training import harness as train_mod
 from formation_np.config import (ENV_RANGES, PRESETS, TASK_RANGES, TRAIN_RANGES, EnvConfig,
                                  TaskConfig, TrainConfig)
 

@@ -4,7 +4,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formation_np.consensus import Consensus, desired_positions, graph_edges, laplacian, adjacency, rotation
+from formation_np.world.consensus import (Consensus, desired_positions, graph_edges, laplacian,
+                                          adjacency, rotation)
 
 graphs = st.sampled_from(["ring", "complete", "path"])
 
@@ -150,7 +151,7 @@ def test_random_headings_on_a_ring_agree_with_the_leader():
 
 @given(st.floats(-10, 10), st.integers(0, 2**31))
 def test_rotate_equals_rotation_matrix(theta, seed):
-    from formation_np.consensus import rotate
+    from formation_np.world.consensus import rotate
     v = np.random.default_rng(seed).standard_normal((3, 4, 2))
     th = np.full((3, 4), theta)
     np.testing.assert_allclose(rotate(v, th), np.einsum("bnij,bnj->bni", rotation(th), v), atol=1e-12)

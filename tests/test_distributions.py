@@ -4,10 +4,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formation_np.distributions import (LOG_STD_MAX, LOG_STD_MIN, clamp_log_std,
-                                        gaussian_entropy, gaussian_log_prob,
-                                        gaussian_log_prob_grads)
-from formation_np.gradcheck import numerical_grad, rel_error
+from formation_np.ml.distributions import (LOG_STD_MAX, LOG_STD_MIN, clamp_log_std,
+                                           gaussian_entropy, gaussian_log_prob,
+                                           gaussian_log_prob_grads)
+from formation_np.ml.gradcheck import numerical_grad, rel_error
 
 
 @given(st.integers(1, 4), st.integers(1, 3), st.integers(0, 2**31), st.floats(-2.0, 1.0))

@@ -7,8 +7,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv, observation_map
-from formation_np.scenario import Scenario, load_scenario, paper_scenario, random_positions
+from formation_np.world.env import FormationEnv, observation_map
+from formation_np.world.scenario import Scenario, load_scenario, paper_scenario, random_positions
 
 RNG = lambda s=0: np.random.default_rng(s)
 
@@ -263,7 +263,7 @@ def test_reset_of_some_environments_returns_the_fresh_observation(robot):
 
 
 def test_nearest_distances_equal_the_pair_distance_minimum():
-    from formation_np.env import nearest_distances, pair_distances
+    from formation_np.world.env import nearest_distances, pair_distances
     p = random_positions(RNG(5), 7, 5, min_separation=0.1)
     np.testing.assert_allclose(nearest_distances(p), pair_distances(p).min(-1), rtol=1e-13)
 
@@ -337,9 +337,9 @@ def test_progress_reward_on_a_hand_worked_step_and_non_terminal_collisions():
 
 
 def test_close_pair_starts_put_one_pair_inside_the_safe_distance_and_no_closer():
-    from formation_np.env import CLOSE_PAIR, close_pair, nearest_distances
+    from formation_np.world.env import CLOSE_PAIR, close_pair, nearest_distances
     rng = np.random.default_rng(0)
-    from formation_np.scenario import random_positions
+    from formation_np.world.scenario import random_positions
     p = random_positions(rng, 50, 4, 2.5, 0.8)
     q = np.array([close_pair(rng, x, 2.5) for x in p])
     d = nearest_distances(q)
@@ -398,7 +398,7 @@ def test_deepening_rule_compares_with_the_last_steps_distance():
     B, rng = 16, RNG(5)
     env = FormationEnv(None, cfg, B)
     env.reset(rng)
-    from formation_np.env import nearest_distances
+    from formation_np.world.env import nearest_distances
     d = env.scenario.safe_distance
     start = prev = nearest_distances(env.p)
     assert (start < d).any(1).all()                                    # one close pair in each
@@ -550,7 +550,7 @@ def test_a_world_of_max_robots_robots_takes_megabytes_not_gigabytes():
 # neighbourhood that is not the observed one went unnoticed here)
 @pytest.mark.parametrize("n, k", [(3, 5), (4, 3), (2, 4)])
 def test_local_neighbours_are_the_observed_robots_and_padded_slots_are_empty(n, k):
-    from formation_np.consensus import rotate
+    from formation_np.world.consensus import rotate
     a = 2 * np.pi * np.arange(n) / n
     ring = np.stack([np.cos(a), np.sin(a)], 1)
     sc = Scenario(initial_positions=2.0 * ring, offsets=1.2 * ring)

@@ -3,8 +3,8 @@ the evaluation CLI's options (bad input in one line, the hard-start suite, anoth
 import numpy as np
 import pytest
 
-from formation_np import evaluate as ev
-from formation_np.hard_starts import FAMILIES
+from formation_np.evaluation import rollouts as ev
+from formation_np.world.hard_starts import FAMILIES
 
 
 def _rollout(p, action, desired=None, dt=0.2):
@@ -82,7 +82,7 @@ def test_evaluate_hard_json_has_every_family(capsys):
 def test_evaluate_formation_gives_random_starts_of_another_shape(capsys):
     import json
     from pathlib import Path
-    v5 = str(Path(ev.__file__).parent / "scenarios" / "v5.json")
+    v5 = str(Path(ev.__file__).parents[1] / "scenarios" / "v5.json")
     # the shipped 4-robot policy cannot drive 5 robots: refused in one line, exit 2
     assert ev.main(["--scenario", "random", "--formation", v5, "--episodes", "2", "--steps", "3"]) == 2
     assert "5 robots" in capsys.readouterr().err
@@ -96,9 +96,9 @@ def test_evaluate_formation_gives_random_starts_of_another_shape(capsys):
 def test_rollouts_each_around_its_own_reference_equal_one_rollout_per_reference():
     """rollout(..., references) runs every start around its own reference in one batch; it gives
     what one rollout per reference gives (float64 PD: equal to round-off)."""
-    from formation_np.baselines import pd_potential
+    from formation_np.evaluation.baselines import pd_potential
     from formation_np.config import EnvConfig
-    from formation_np.scenario import paper_scenario
+    from formation_np.world.scenario import paper_scenario
     sc = paper_scenario()
     cfg = EnvConfig(action="acceleration", observation="all")
     rng = np.random.default_rng(3)
@@ -124,9 +124,9 @@ def test_the_hard_suite_runs_one_batch_a_family(monkeypatch):
         calls.append(len(starts))
         return real(policy, scenario, config, steps, starts, *args, **kw)
 
-    from formation_np.baselines import orca
+    from formation_np.evaluation.baselines import orca
     from formation_np.config import EnvConfig
-    from formation_np.scenario import paper_scenario
+    from formation_np.world.scenario import paper_scenario
     monkeypatch.setattr(ev, "rollout", spy)
     cfg = EnvConfig(action="acceleration", observation="all")
     out = ev.evaluate_hard(orca(cfg), paper_scenario(), cfg, 3, seed=0, k=5)
@@ -165,10 +165,10 @@ def test_a_checkpoint_without_its_actors_is_refused_naming_the_file(tmp_path, re
 def test_the_closest_pair_recorded_is_the_one_of_the_positions():
     """metrics() reads the recorded closest pair (O(B) a step, not N^2): it equals the smallest
     robot-to-robot distance of p at every step, and a Rollout without it scores the same."""
-    from formation_np.baselines import orca
+    from formation_np.evaluation.baselines import orca
     from formation_np.config import EnvConfig
-    from formation_np.env import pair_distances
-    from formation_np.scenario import paper_scenario
+    from formation_np.world.env import pair_distances
+    from formation_np.world.scenario import paper_scenario
     cfg = EnvConfig(action="acceleration", observation="all")
     sc = paper_scenario()
     starts, headings = ev.random_starts(np.random.default_rng(4), 5, sc, cfg)
@@ -182,9 +182,9 @@ def test_the_closest_pair_recorded_is_the_one_of_the_positions():
 def test_the_hard_suite_overall_is_the_metrics_of_all_its_rollouts_together(monkeypatch):
     """evaluate_hard keeps per-episode terms, not the families' rollouts: its overall numbers
     equal metrics() of every family's rollouts side by side."""
-    from formation_np.baselines import orca
+    from formation_np.evaluation.baselines import orca
     from formation_np.config import EnvConfig
-    from formation_np.scenario import paper_scenario
+    from formation_np.world.scenario import paper_scenario
     kept, real = [], ev.rollout
 
     def spy(*a, **kw):
@@ -241,7 +241,7 @@ def test_the_baselines_get_their_feed_forward_in_every_hard_family(capsys, veloc
 def test_reference_velocity_w_turns_the_desired_points_by_omega_t(monkeypatch, capsys):
     """--reference-velocity VX VY W: after T steps the desired points are the offsets turned by
     W T dt about the centre moved by (VX, VY) T dt (Eq. (15) of the moving reference)."""
-    from formation_np.consensus import desired_positions
+    from formation_np.world.consensus import desired_positions
     kept, real = [], ev.rollout
 
     def spy(*a, **kw):
@@ -267,8 +267,8 @@ def test_sensing_noise_lands_on_the_observed_positions_only(n, k):
     the slots that hold a robot, and nothing else (not q, the desired point's velocity, the
     relative velocities, the mask, the padded slots, the unicycle's own entries)."""
     from formation_np.config import EnvConfig
-    from formation_np.env import FormationEnv
-    from formation_np.scenario import Scenario
+    from formation_np.world.env import FormationEnv
+    from formation_np.world.scenario import Scenario
     a = 2 * np.pi * np.arange(n) / n
     ring = np.stack([np.cos(a), np.sin(a)], 1)
     sc = Scenario(initial_positions=3.0 * ring, offsets=1.5 * ring, reference_velocity=[0.1, 0, 0.05])

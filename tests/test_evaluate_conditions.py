@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from formation_np import evaluate as ev
+from formation_np.evaluation import rollouts as ev
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv
-from formation_np.scenario import Scenario, paper_scenario
+from formation_np.world.env import FormationEnv
+from formation_np.world.scenario import Scenario, paper_scenario
 
 
 def _run(capsys, *args):
@@ -95,9 +95,9 @@ def test_shift_scenario_is_a_rigid_motion():
 def test_general_policy_drives_any_n(capsys, tmp_path):
     """A shared learner's checkpoint is accepted for a formation of any N (the per-agent
     learner's are refused for another N)."""
-    from formation_np import checkpoint
+    from formation_np.training import checkpoint
     from formation_np.config import preset
-    from formation_np.shared import SharedMADDPG
+    from formation_np.learners.parameter_sharing import SharedMADDPG
     cfg = preset("general").replace(hidden=(8, 8))
     O = FormationEnv(paper_scenario(), cfg.env).obs_dim            # the preset's local observation
     ag = SharedMADDPG(O, 2, 3, cfg, np.random.default_rng(0))

@@ -1,4 +1,4 @@
-"""formation_np.evaluate.evaluate_policy: any callable evaluated from Python on the CLI's starts,
+"""formation_np.evaluation.rollouts.evaluate_policy: any callable evaluated from Python on the CLI's starts,
 conditions and metrics; the CLI's seed in --json, its BLAS threads, and its one-line warning for
 a formation outside a shared policy's training distribution."""
 import json
@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from formation_np import evaluate as ev
-from formation_np.scenario import Scenario, load_scenario
+from formation_np.evaluation import rollouts as ev
+from formation_np.world.scenario import Scenario, load_scenario
 
 FORMATIONS = ev.shipped_checkpoint("general").parent.parent / "scenarios"
 
@@ -153,7 +153,7 @@ def test_a_formation_file_may_leave_the_start_out_only_for_random_or_hard_starts
 
 
 def test_evaluate_sets_blas_threads_as_the_other_clis(monkeypatch, capsys):
-    from formation_np import runtime
+    from formation_np import blas_threads as runtime
     asked = []
     monkeypatch.setattr(runtime, "cli_default", asked.append)
     _cli(capsys, "--controller", "orca", "--steps", "2", "--blas-threads", "2")

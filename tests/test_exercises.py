@@ -1,5 +1,5 @@
 """The chapters' exercises: every solution in chapters/solutions/ runs and its answer passes the
-check function the student calls (formation_np.exercises.check), and each check rejects a wrong
+check function the student calls (formation_np.book.exercises.check), and each check rejects a wrong
 answer. Exercises answered by an experiment are checked on what the experiment must show."""
 import importlib.util
 from pathlib import Path
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_np.exercises import check, exercises
+from formation_np.book.exercises import check, exercises
 
 SOLUTIONS = Path(__file__).resolve().parent.parent / "chapters" / "solutions"
 
@@ -189,7 +189,7 @@ def test_12_1_rejects_the_wrong_slot_and_a_scene_where_nothing_changes(sols):
     ok, why = feedback("12.1", (positions, np.zeros(obs.shape[:2] + (21,))))      # k = 3's width
     assert not ok and "k = 3's" in why
     # a correct scene of one's own passes: robots 3 and 4 take turns in a five-robot world
-    from formation_np.exercises import local_slot_of_robot_1
+    from formation_np.book.exercises import local_slot_of_robot_1
     scenes = np.array([[[0, 0], [3, 0], [0, 1.0], [0, -2.0], [5, 5]],
                        [[0, 0], [3, 0], [0, 2.5], [0, -1.5], [5, 5]]], float)
     mine = np.zeros((2, 5, 11))
@@ -201,7 +201,7 @@ def test_12_1_rejects_the_wrong_slot_and_a_scene_where_nothing_changes(sols):
 
 
 def test_12_2_names_what_is_wrong_with_a_gap():
-    from formation_np.exercises import targets_with_and_without_estimation as both
+    from formation_np.book.exercises import targets_with_and_without_estimation as both
 
     def signed(agent, batch):                                # cancels: a mean of signed differences
         on, off = both(agent, batch)

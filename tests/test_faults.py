@@ -9,9 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from formation_np import checkpoint, cli
+from formation_np.training import checkpoint
+from formation_np import cli
 from formation_np.config import preset
-from formation_np.train import EPISODE_COLUMNS, TrainingStopped, eval_columns, read_log, train
+from formation_np.training.harness import (EPISODE_COLUMNS, TrainingStopped, eval_columns, read_log,
+                                           train)
 
 CFG = preset("smoke").replace(total_transitions=800, warmup=200, eval_every=400, hidden=(8, 8),
                               eval_random_starts=1)

@@ -16,10 +16,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from formation_np import ablation, bench, checkpoint, evaluate, reproduce, study, train
+from formation_np.evaluation import ablation, rollouts as evaluate, study
+from formation_np.training import bench, checkpoint, harness as train
+from formation_np import reproduce
 from formation_np.config import EnvConfig, TrainConfig, preset
-from formation_np.maddpg import MADDPG
-from formation_np.scenario import PAPER_OFFSETS, PAPER_STARTS
+from formation_np.learners.maddpg import MADDPG
+from formation_np.world.scenario import PAPER_OFFSETS, PAPER_STARTS
 
 FIXTURE_OK = settings(suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
                       deadline=None)
@@ -341,7 +343,7 @@ def test_reproduce_train_writes_under_its_out(tmp_path, monkeypatch):
     """--train writes its run below --out, never into ./runs of the working directory. (study
     --train is the same line of code, ``out / "study_train_runs"``, reached only after minutes
     of rollouts: not run here.)"""
-    import formation_np.train as tr
+    import formation_np.training.harness as tr
     seen = []
 
     def fake_train(cfg, seed=0, out_dir=None, **kw):

@@ -6,8 +6,8 @@ import sys
 from pathlib import Path
 
 from formation_np.config import preset
-from formation_np.evaluate import evaluate_policy, load_policy
-from formation_np.train import train
+from formation_np.evaluation.rollouts import evaluate_policy, load_policy
+from formation_np.training.harness import train
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "general_curve.py"
 

@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_np import checkpoint
+from formation_np.training import checkpoint
 from formation_np.config import preset
-from formation_np.env import FormationEnv
-from formation_np.scenario import paper_scenario
-from formation_np.shared import SharedMADDPG
+from formation_np.world.env import FormationEnv
+from formation_np.world.scenario import paper_scenario
+from formation_np.learners.parameter_sharing import SharedMADDPG
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "generalisation_ablation.py"
 
@@ -43,7 +43,7 @@ def test_the_table_has_a_row_per_formation_and_the_arms_metrics(tmp_path, capsys
     assert [r.split(" | ")[0][2:] for r in rows] == ["square", "diamond", "plus5", "square", "diamond"]
     # each arm's cells are evaluate_policy's on the same starts (two different untrained policies)
     for arm, path in enumerate((sq, dist)):
-        from formation_np.evaluate import evaluate_policy, load_policy
+        from formation_np.evaluation.rollouts import evaluate_policy, load_policy
         pol, cfg, _ = load_policy(path)
         res = evaluate_policy(pol, "random", formation=ga["formation"]("plus5"), env=cfg.env, episodes=2, seed=0)
         cells = rows[2].strip("| ").split(" | ")[2 + 3 * arm: 5 + 3 * arm]

@@ -1,9 +1,9 @@
-"""formation_np.hard_starts: the seeded families of starts that break greedy controllers."""
+"""formation_np.world.hard_starts: the seeded families of starts that break greedy controllers."""
 import numpy as np
 import pytest
 
-from formation_np.hard_starts import FAMILIES, PAPER_SEPARATION, family, hard_suite, min_pair
-from formation_np.scenario import paper_scenario
+from formation_np.world.hard_starts import FAMILIES, PAPER_SEPARATION, family, hard_suite, min_pair
+from formation_np.world.scenario import paper_scenario
 
 
 def test_hard_suite_is_deterministic_valid_and_large_enough():
@@ -24,7 +24,7 @@ def test_hard_suite_is_deterministic_valid_and_large_enough():
 
 def test_hard_families_mean_what_they_say():
     sc = paper_scenario()
-    from formation_np.hard_starts import targets
+    from formation_np.world.hard_starts import targets
     T = targets(sc)
     anti = family("antipodal", sc, 20, 0)
     # every robot starts on the far side of the centre from its own target

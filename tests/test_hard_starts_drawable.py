@@ -1,4 +1,4 @@
-"""Every family of formation_np.hard_starts can be drawn for any valid formation (a line, a
+"""Every family of formation_np.world.hard_starts can be drawn for any valid formation (a line, a
 target at the centre, close targets, close starts), and a start that cannot be drawn names its
 family."""
 import numpy as np
@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formation_np import hard_starts
-from formation_np.hard_starts import FAMILIES, family, hard_suite, min_pair
-from formation_np.scenario import Scenario, load_scenario, paper_scenario
+from formation_np.world import hard_starts
+from formation_np.world.hard_starts import FAMILIES, family, hard_suite, min_pair
+from formation_np.world.scenario import Scenario, load_scenario, paper_scenario
 
 
 def _check(sc):

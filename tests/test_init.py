@@ -5,10 +5,10 @@ worker; what cannot be a warm start is refused in one message."""
 import numpy as np
 import pytest
 
-from formation_np import checkpoint
-from formation_np import train as train_mod
+from formation_np.training import checkpoint
+from formation_np.training import harness as train_mod
 from formation_np.config import preset
-from formation_np.train import train
+from formation_np.training.harness import train
 
 # 6 environments of 3..8 robots (33 robot-transitions a vector step), 10-step episodes
 CFG = preset("general").replace(
@@ -61,7 +61,7 @@ def test_init_refuses_what_cannot_start_a_run(first, tmp_path, capsys):
     with pytest.raises(ValueError, match="only a policy"):
         train(CFG, init=policy, progress=quiet)
     with pytest.raises(ValueError, match="'per_agent' learner"):
-        train(CFG, init=train_mod.Path(train_mod.__file__).parent / "weights" / "horizon.npz",
+        train(CFG, init=train_mod.Path(train_mod.__file__).parents[1] / "weights" / "horizon.npz",
               progress=quiet)
     rc = train_mod.main(["--preset", "general", "--out", str(tmp_path / "o"), "--init",
                          str(tmp_path / "missing.npz")])

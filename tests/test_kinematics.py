@@ -3,9 +3,10 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formation_np.kinematics import (clip_speed, commands_from_velocity, double_integrator_step,
-                                     linearising_map, off_axle_jacobian, off_axle_point,
-                                     unicycle_step, wrap_angle)
+from formation_np.world.kinematics import (clip_speed, commands_from_velocity,
+                                           double_integrator_step, linearising_map,
+                                           off_axle_jacobian, off_axle_point, unicycle_step,
+                                           wrap_angle)
 
 angles = st.floats(-10.0, 10.0)
 vel = st.tuples(st.floats(-3, 3), st.floats(-3, 3))

@@ -9,11 +9,11 @@ import pytest
 
 from formation_np import learners
 from formation_np.config import TrainConfig, preset
-from formation_np.env import FormationEnv
-from formation_np.evaluate import load_policy
+from formation_np.world.env import FormationEnv
+from formation_np.evaluation.rollouts import load_policy
 from formation_np.learners import Evaluation, Learner, LearnerSpec, Replay, World
-from formation_np.replay import ReplayBuffer
-from formation_np.train import train
+from formation_np.ml.replay import ReplayBuffer
+from formation_np.training.harness import train
 
 
 class RewardWeightedLinear:
@@ -149,7 +149,7 @@ def test_the_built_in_learners_meet_the_contract(name):
     cfg = preset("smoke") if name == "per_agent" else preset("general").replace(n_envs=6, hidden=(8, 8))
     spec = learners.get(name)
     rng = np.random.default_rng(0)
-    from formation_np.scenario import paper_scenario
+    from formation_np.world.scenario import paper_scenario
     world = spec.world(cfg.replace(processes=1), paper_scenario(), 0)
     agent = spec.learner(world, cfg.replace(processes=1), rng)
     buf = spec.replay(world, cfg.replace(buffer_size=2000, batch_size=32))

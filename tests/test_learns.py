@@ -25,11 +25,11 @@ import numpy as np
 import pytest
 
 from formation_np.config import preset
-from formation_np.env import FormationEnv
-from formation_np.evaluate import random_starts, rollout
-from formation_np.maddpg import MADDPG
-from formation_np.scenario import paper_scenario
-from formation_np.train import train
+from formation_np.world.env import FormationEnv
+from formation_np.evaluation.rollouts import random_starts, rollout
+from formation_np.learners.maddpg import MADDPG
+from formation_np.world.scenario import paper_scenario
+from formation_np.training.harness import train
 
 pytestmark = pytest.mark.breaks
 

@@ -1,7 +1,7 @@
-"""formation_np.logs: the training logs a resumed run cuts back and appends to."""
+"""formation_np.training.logs: the training logs a resumed run cuts back and appends to."""
 import pytest
 
-from formation_np.logs import EPISODE_COLUMNS, CsvLog, read_log
+from formation_np.training.logs import EPISODE_COLUMNS, CsvLog, read_log
 
 
 def test_a_resumed_log_keeps_the_rows_up_to_the_checkpoint_and_appends(tmp_path):

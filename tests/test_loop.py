@@ -1,16 +1,16 @@
-"""formation_np.loop, Algorithm 1: a loop from public names reproduces train() bit for bit;
+"""formation_np.training.loop, Algorithm 1: a loop from public names reproduces train() bit for bit;
 vector_step counts and restarts the ended episodes; what the loop stores in the replay buffer
 (the observation before a reset, terminal only for a collision, clipped actions)."""
 import numpy as np
 import pytest
 
 from formation_np.config import preset
-from formation_np.env import FormationEnv
-from formation_np.loop import LoopState, run, vector_step
-from formation_np.maddpg import MADDPG
-from formation_np.replay import Batch, ReplayBuffer
-from formation_np.scenario import paper_scenario
-from formation_np.train import train
+from formation_np.world.env import FormationEnv
+from formation_np.training.loop import LoopState, run, vector_step
+from formation_np.learners.maddpg import MADDPG
+from formation_np.ml.replay import Batch, ReplayBuffer
+from formation_np.world.scenario import paper_scenario
+from formation_np.training.harness import train
 
 
 def _same_learner(a, b):

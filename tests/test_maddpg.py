@@ -4,11 +4,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from formation_np import checkpoint
+from formation_np.training import checkpoint
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG, NonFiniteLossError
-from formation_np.replay import Batch
-from formation_np.gradcheck import min_abs_preactivation, numerical_grad, rel_error
+from formation_np.learners.maddpg import MADDPG, NonFiniteLossError
+from formation_np.ml.replay import Batch
+from formation_np.ml.gradcheck import min_abs_preactivation, numerical_grad, rel_error
 
 pytestmark = pytest.mark.learner
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from formation_np.config import preset
-from formation_np.maddpg import NETWORKS, MADDPG
-from formation_np.replay import Batch
+from formation_np.learners.maddpg import NETWORKS, MADDPG
+from formation_np.ml.replay import Batch
 
 pytestmark = pytest.mark.breaks
 
@@ -291,7 +291,7 @@ def test_update_reports_the_mean_q_of_the_replayed_actions(settings):
     by the critics as the update found them (step 3 reads them before their step), computed
     here with the plain reference one critic at a time; it is not the mean target y of
     Eq. (13). Catches: the reported Q being the target's mean (or the critics' after the step)."""
-    from formation_np import plain
+    from formation_np.learners import plain
     rng = np.random.default_rng(12)
     ag, b = agent(12, gamma=0.9, **settings), batch(rng)
     separate_targets(ag, rng)

@@ -4,8 +4,8 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from formation_np.nn import ACTIVATIONS, MLP, mse
-from formation_np.gradcheck import min_abs_preactivation, numerical_grad, rel_error
+from formation_np.ml.nn import ACTIVATIONS, MLP, mse
+from formation_np.ml.gradcheck import min_abs_preactivation, numerical_grad, rel_error
 
 TOL = 1e-6
 
@@ -175,7 +175,7 @@ def test_release_spends_the_cache_and_changes_nothing_else():
 def test_relu_matches_max_zero_for_every_shape(shape):
     """activate's relu against a cached zeros block (small stacks) or the scalar 0 (1-D arrays,
     blocks above the cache's size limit) is exactly max(z, 0), in place or not."""
-    from formation_np.nn import activate
+    from formation_np.ml.nn import activate
     z = np.random.default_rng(9).standard_normal(shape).astype(np.float32)
     expect = np.maximum(z, 0.0)
     np.testing.assert_array_equal(activate("relu", z), expect)

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formation_np.optim import Adam, clip_grad_norm, soft_update
+from formation_np.ml.optim import Adam, clip_grad_norm, soft_update
 
 pytestmark = pytest.mark.learner
 

@@ -1,4 +1,4 @@
-"""ORCA with a bounded neighbour set (formation_np.baselines.orca): O(N) work and memory per
+"""ORCA with a bounded neighbour set (formation_np.evaluation.baselines.orca): O(N) work and memory per
 robot, RVO2's maxNeighbors / neighborDist, and the full-set numbers while the bound does not
 bind."""
 import tracemalloc
@@ -8,12 +8,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formation_np import baselines
-from formation_np.baselines import nearest_neighbours, orca
+from formation_np.evaluation import baselines
+from formation_np.evaluation.baselines import nearest_neighbours, orca
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv, observation_slices
-from formation_np.evaluate import metrics, rollout
-from formation_np.scenario import Scenario
+from formation_np.world.env import FormationEnv, observation_slices
+from formation_np.evaluation.rollouts import metrics, rollout
+from formation_np.world.scenario import Scenario
 
 
 def _grid(n, spacing=1.2):

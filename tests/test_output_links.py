@@ -6,7 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from formation_np import ablation, checkpoint, cli, reproduce
+from formation_np.evaluation import ablation
+from formation_np.training import checkpoint
+from formation_np import cli, reproduce
 from formation_np.config import preset
 
 
@@ -127,7 +129,7 @@ def test_the_study_writes_only_through_the_safe_writer():
     of the safe writer: no savefig, write_text or copyfile of its own."""
     import inspect
 
-    from formation_np import study
+    from formation_np.evaluation import study
     src = inspect.getsource(study)
     for raw in (".savefig(", ".write_text(", "copyfile(", "open("):
         assert raw not in src, raw

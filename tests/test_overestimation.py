@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from formation_np.config import preset
-from formation_np.train import train
+from formation_np.training.harness import train
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "overestimation.py"
 CFG = preset("general").replace(

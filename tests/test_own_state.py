@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv, observation_slices
-from formation_np.scenario import load_scenario, paper_scenario
+from formation_np.world.env import FormationEnv, observation_slices
+from formation_np.world.scenario import load_scenario, paper_scenario
 
 LOCAL = EnvConfig(observation="nearest", action="velocity")
 
@@ -89,9 +89,9 @@ def test_neighbour_velocity_is_an_option_of_the_local_observation():
 def test_observation_width_is_the_worlds_without_building_it(own_state, n, robot):
     # the memory bounds of evaluate, bench and vector read observation_width: it must count
     # what the world observes, own motion left out or not
-    from formation_np.env import FormationEnv
-    from formation_np.observation import observation_width
-    from formation_np.scenario import Scenario
+    from formation_np.world.env import FormationEnv
+    from formation_np.world.observation import observation_width
+    from formation_np.world.scenario import Scenario
     f = 1.5 * np.stack([np.arange(n), np.zeros(n)], 1)
     cfg = EnvConfig(observation="nearest", robot=robot, own_state=own_state, k_nearest=3)
     world = FormationEnv(Scenario(initial_positions=f + [0.0, 3.0], offsets=f), cfg)

@@ -1,4 +1,4 @@
-"""The approximators' worker process (formation_np.parallel): the same numbers, bit for bit,
+"""The approximators' worker process (formation_np.learners.worker): the same numbers, bit for bit,
 whichever process finishes first; clear errors when the worker fails; no stray processes."""
 import os
 import signal
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG, NonFiniteLossError
-from formation_np.parallel import ParallelMADDPG
-from formation_np.replay import Batch
-from formation_np.train import train
+from formation_np.learners.maddpg import MADDPG, NonFiniteLossError
+from formation_np.learners.worker import ParallelMADDPG
+from formation_np.ml.replay import Batch
+from formation_np.training.harness import train
 
 N, O, A = 4, 6, 2
 
@@ -163,7 +163,7 @@ def test_the_worker_ends_with_its_main_process():
     """Killed without any clean-up, the main process leaves no worker behind."""
     code = ("import numpy as np, sys, time\n"
             "from formation_np.config import preset\n"
-            "from formation_np.parallel import ParallelMADDPG\n"
+            "from formation_np.learners.worker import ParallelMADDPG\n"
             "ag = ParallelMADDPG(4, 6, 2, preset('smoke'), np.random.default_rng(0))\n"
             "print(ag.worker._proc.pid, flush=True)\n"
             "time.sleep(60)\n")
@@ -195,7 +195,7 @@ def test_processes_must_be_one_or_two():
 
 
 def test_more_than_one_blas_thread_is_warned_about():
-    from formation_np import runtime
+    from formation_np import blas_threads as runtime
     if runtime.get_threads() is None:
         pytest.skip("this numpy's BLAS is not OpenBLAS")
     runtime.set_threads(2)

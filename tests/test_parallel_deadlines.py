@@ -1,4 +1,4 @@
-"""Every wait on the approximators' worker process (formation_np.parallel) has a deadline: a
+"""Every wait on the approximators' worker process (formation_np.learners.worker) has a deadline: a
 worker stopped with ``kill -STOP`` or wedged becomes a WorkerError (exit code 4 from the train
 CLI, with the hint to resume), and SIGTERM and Ctrl-C are honoured within a few seconds even
 while the main process waits on such a worker."""
@@ -13,15 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_np import parallel
+from formation_np.learners import worker as parallel
 from formation_np.config import preset
-from formation_np.parallel import ParallelMADDPG, WorkerError
-from formation_np.replay import Batch
+from formation_np.learners.worker import ParallelMADDPG, WorkerError
+from formation_np.ml.replay import Batch
 
 pytestmark = pytest.mark.skipif(not os.path.isdir("/proc/self/task"),
                                 reason="stops processes and reads /proc: Linux only")
 N, O, A = 4, 6, 2
-ROOT = Path(parallel.__file__).resolve().parents[1]
+ROOT = Path(parallel.__file__).resolve().parents[2]
 
 
 def _cfg():
@@ -192,7 +192,7 @@ def test_the_train_cli_with_a_stopped_worker_honours_a_stop_in_seconds_with_exit
                                             (["1", "2"], "not a command"),
                                             (["987"], "not an open descriptor")])
 def test_the_worker_module_run_by_hand_is_one_line_and_exit_2(argv, fragment):
-    r = subprocess.run([sys.executable, "-m", "formation_np.parallel", *argv], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "formation_np.learners.worker", *argv], cwd=ROOT,
                        capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=60)
     assert r.returncode == 2, r
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
@@ -202,7 +202,7 @@ def test_the_worker_module_run_by_hand_is_one_line_and_exit_2(argv, fragment):
 def test_the_worker_module_given_garbage_for_its_start_message_is_one_line_and_exit_2():
     read, write = os.pipe()
     try:
-        r = subprocess.run([sys.executable, "-m", "formation_np.parallel", str(write)], cwd=ROOT,
+        r = subprocess.run([sys.executable, "-m", "formation_np.learners.worker", str(write)], cwd=ROOT,
                            input="garbage\n", capture_output=True, text=True, timeout=60,
                            pass_fds=(write,))
     finally:
@@ -220,7 +220,7 @@ def test_the_worker_module_on_a_terminal_or_a_standard_stream_does_not_wait(fd):
     import pty
     master, slave = pty.openpty()
     try:
-        r = subprocess.run([sys.executable, "-m", "formation_np.parallel", fd], cwd=ROOT,
+        r = subprocess.run([sys.executable, "-m", "formation_np.learners.worker", fd], cwd=ROOT,
                            stdin=slave, capture_output=True, text=True, timeout=30)
     finally:
         os.close(master)
@@ -267,7 +267,7 @@ def _runs_the_worker(pid: int) -> bool:
     the parent inside vfork, where no signal reaches a process: not a case a user can make)."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return b"formation_np.parallel" in f.read()
+            return b"formation_np.learners.worker" in f.read()
     except FileNotFoundError:
         return False
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from formation_np.config import preset
-from formation_np.parallel import ParallelSharedMADDPG
-from formation_np.replay import NeighbourBatch
-from formation_np.shared import SharedMADDPG
-from formation_np.train import train
+from formation_np.learners.worker import ParallelSharedMADDPG
+from formation_np.ml.replay import NeighbourBatch
+from formation_np.learners.parameter_sharing import SharedMADDPG
+from formation_np.training.harness import train
 
 O, A, K = 14, 2, 3                        # observation, action, neighbour slots
 S = 64                                    # S k = 192 neighbour rows: approx_error reads 192

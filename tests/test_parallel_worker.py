@@ -1,4 +1,4 @@
-"""The approximators' worker process (formation_np.parallel) under faults: a dead worker under the
+"""The approximators' worker process (formation_np.learners.worker) under faults: a dead worker under the
 training CLI; the same numbers whatever the BLAS threads (also changed after the start) and the
 working directory; failed starts and systems without pass_fds; interrupts at any moment (also
 ones that do not break the blocking read, as in Jupyter, and a second Ctrl-C) and errors
@@ -22,11 +22,12 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from formation_np import parallel, runtime
+from formation_np.learners import worker as parallel
+from formation_np import blas_threads as runtime
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG, NonFiniteLossError
-from formation_np.parallel import ApproxWorker, ParallelMADDPG
-from formation_np.replay import Batch
+from formation_np.learners.maddpg import MADDPG, NonFiniteLossError
+from formation_np.learners.worker import ApproxWorker, ParallelMADDPG
+from formation_np.ml.replay import Batch
 
 N, O, A = 4, 6, 2
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(parallel.__file__)))
@@ -80,7 +81,7 @@ posix_only = pytest.mark.skipif(not hasattr(signal, "setitimer"), reason="POSIX 
 def test_a_worker_killed_during_cli_training_is_one_line_and_a_nonzero_exit(tmp_path, monkeypatch,
                                                                             capsys):
     """kill -9 of the worker mid-run: the CLI's promise is one line on stderr, no traceback."""
-    from formation_np import train as train_mod
+    from formation_np.training import harness as train_mod
     go, calls = ApproxWorker.go, []
 
     def go_then_die(self, *args, **kw):
@@ -149,7 +150,9 @@ def test_the_worker_runs_this_very_package_whatever_the_cwd(tmp_path, monkeypatc
     shadow = tmp_path / "formation_np"
     shadow.mkdir()
     (shadow / "__init__.py").write_text("raise ImportError('the shadow copy in the cwd')\n")
-    (shadow / "parallel.py").write_text("")
+    (shadow / "learners").mkdir()
+    (shadow / "learners" / "__init__.py").write_text("")
+    (shadow / "learners" / "worker.py").write_text("")
     monkeypatch.chdir(tmp_path)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -206,8 +209,8 @@ def _script(code, shell_redirect=""):
 _SETUP = """
     import os, sys, warnings, numpy as np
     from formation_np.config import preset
-    from formation_np.parallel import ParallelMADDPG
-    from formation_np.replay import Batch
+    from formation_np.learners.worker import ParallelMADDPG
+    from formation_np.ml.replay import Batch
     r = np.random.default_rng(1)
     b = Batch(r.standard_normal((32, 4, 6)), r.uniform(-1, 1, (32, 4, 2)), r.standard_normal((32, 4)),
               r.standard_normal((32, 4, 6)), np.zeros((32, 4)))
@@ -384,10 +387,10 @@ def test_the_main_process_killed_mid_update_leaves_no_worker_traceback():
     reads: a BrokenPipeError traceback on the terminal after the run was gone."""
     code = textwrap.dedent("""
         import sys, numpy as np
-        from formation_np.runtime import set_threads; set_threads(1)
+        from formation_np.blas_threads import set_threads; set_threads(1)
         from formation_np.config import preset
-        from formation_np.parallel import ParallelMADDPG
-        from formation_np.replay import Batch
+        from formation_np.learners.worker import ParallelMADDPG
+        from formation_np.ml.replay import Batch
         ag = ParallelMADDPG(4, 6, 2, preset('smoke').replace(hidden=(8, 8)), np.random.default_rng(0))
         r = np.random.default_rng(1)
         b = Batch(r.standard_normal((32, 4, 6)), r.uniform(-1, 1, (32, 4, 2)), r.standard_normal((32, 4)),
@@ -423,9 +426,9 @@ def test_a_small_dev_shm_is_not_a_bus_error():
     touching its pages beyond the free space killed the process with SIGBUS instead of a
     Python error or the documented fallback. Here /dev/shm is 1 MiB, the block about 1.4 MiB."""
     code = ("import numpy as np, warnings\n"
-            "from formation_np.runtime import set_threads; set_threads(1)\n"
+            "from formation_np.blas_threads import set_threads; set_threads(1)\n"
             "from formation_np.config import preset\n"
-            "from formation_np.parallel import ParallelMADDPG\n"
+            "from formation_np.learners.worker import ParallelMADDPG\n"
             "warnings.simplefilter('ignore')\n"
             "ag = ParallelMADDPG(4, 26, 2, preset('unicycle').replace(hidden=(64, 64)), "
             "np.random.default_rng(0))\n"
@@ -440,8 +443,8 @@ def test_a_small_dev_shm_is_not_a_bus_error():
 # ---- resume across a change of processes -----------------------------------------------------
 @pytest.mark.parametrize("first, then", [(2, 1), (1, 2)])
 def test_resume_with_the_other_number_of_processes_is_bit_identical(tmp_path, first, then):
-    from formation_np import checkpoint
-    from formation_np.train import train
+    from formation_np.training import checkpoint
+    from formation_np.training.harness import train
     cfg = preset("smoke").replace(total_transitions=1200, warmup=200, eval_every=400,
                                   hidden=(8, 8), eval_random_starts=1)
     quiet = lambda s: None  # noqa: E731

@@ -10,8 +10,8 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from formation_np.evaluate import EVAL_SECONDS, load_policy, rollout, shipped_checkpoint
-from formation_np.scenario import paper_scenario
+from formation_np.evaluation.rollouts import EVAL_SECONDS, load_policy, rollout, shipped_checkpoint
+from formation_np.world.scenario import paper_scenario
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +19,7 @@ def pz():
     """formation_np.pettingzoo, or a skip when pettingzoo / gymnasium are not installed."""
     pytest.importorskip("pettingzoo")
     pytest.importorskip("gymnasium")
-    return importlib.import_module("formation_np.pettingzoo")
+    return importlib.import_module("formation_np.adapters.pettingzoo")
 
 
 def test_pettingzoo_parallel_api_test_passes(pz):
@@ -360,6 +360,7 @@ def test_scenario_file_is_accepted(pz, tmp_path):
 def test_without_pettingzoo_the_import_fails_with_one_line_saying_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "pettingzoo", None)      # None in sys.modules: ImportError
     monkeypatch.delitem(sys.modules, "formation_np.pettingzoo", raising=False)
+    monkeypatch.delitem(sys.modules, "formation_np.adapters.pettingzoo", raising=False)
     with pytest.raises(ImportError) as e:
         importlib.import_module("formation_np.pettingzoo")
     msg = str(e.value)
@@ -368,11 +369,14 @@ def test_without_pettingzoo_the_import_fails_with_one_line_saying_what_to_instal
 
 
 def test_importing_formation_np_never_imports_pettingzoo():
-    # every module but the two optional adapters (formation_np.pettingzoo, formation_np.vector)
+    # every module of every sub-package but the two optional adapters (formation_np.pettingzoo,
+    # formation_np.vector and the code behind them, formation_np.adapters.*)
     code = ("import pkgutil, importlib, sys, formation_np\n"
-            "for m in pkgutil.iter_modules(formation_np.__path__):\n"
-            "    if m.name not in ('pettingzoo', 'vector', '__main__'):\n"
-            "        importlib.import_module('formation_np.' + m.name)\n"
+            "names = [m.name for m in pkgutil.walk_packages(formation_np.__path__, 'formation_np.')]\n"
+            "assert 'formation_np.world.env' in names and len(names) > 40, names\n"
+            "for name in names:\n"
+            "    if name.rpartition('.')[2] not in ('pettingzoo', 'vector', '__main__'):\n"
+            "        importlib.import_module(name)\n"
             "bad = [k for k in ('pettingzoo', 'gymnasium') if k in sys.modules]\n"
             "assert not bad, bad\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,

@@ -1,13 +1,13 @@
-"""The plain reference (formation_np.plain) computes what the fast learner (formation_np.maddpg)
+"""The plain reference (formation_np.learners.plain) computes what the fast learner (formation_np.learners.maddpg)
 computes: 20 updates from the same parameters on the same batches, float64, agree to 1e-10 on
 every network, target and Adam moment."""
 import numpy as np
 import pytest
 
-from formation_np import plain
+from formation_np.learners import plain
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG
-from formation_np.replay import Batch
+from formation_np.learners.maddpg import MADDPG
+from formation_np.ml.replay import Batch
 
 N, O, A, S = 3, 5, 2, 16
 

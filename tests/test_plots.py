@@ -6,11 +6,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from formation_np import plots
+from formation_np.evaluation import plots
 from formation_np.config import EnvConfig
-from formation_np.evaluate import rollout
+from formation_np.evaluation.rollouts import rollout
 from formation_np.reproduce import closest_approach_step
-from formation_np.scenario import paper_scenario
+from formation_np.world.scenario import paper_scenario
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,7 @@ def test_approx_error_curve_draws_the_log_it_is_given(tmp_path):
 def test_off_axle_geometry_draws_the_velocity_of_the_kinematics(tmp_path):
     from matplotlib.text import Annotation
 
-    from formation_np.kinematics import off_axle_jacobian, off_axle_point
+    from formation_np.world.kinematics import off_axle_jacobian, off_axle_point
     theta, d, v, w = 0.6, 0.15, 0.4, 1.5
     fig = plots.off_axle_geometry(theta, d, v, w)
     arrows = [a for a in fig.axes[0].texts if isinstance(a, Annotation)]

@@ -3,13 +3,13 @@ README and chapter 10 show, reach the world, its configuration and the evaluatio
 import numpy as np
 import pytest
 
-from formation_np.baselines import CONTROLLERS
+from formation_np.evaluation.baselines import CONTROLLERS
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv, observation_slices
-from formation_np.evaluate import metrics, rollout
-from formation_np.rewards import REWARDS
-from formation_np.robots import ROBOTS, PointRobot
-from formation_np.scenario import paper_scenario
+from formation_np.world.env import FormationEnv, observation_slices
+from formation_np.evaluation.rollouts import metrics, rollout
+from formation_np.world.rewards import REWARDS
+from formation_np.world.robots import ROBOTS, PointRobot
+from formation_np.world.scenario import paper_scenario
 
 
 @pytest.fixture
@@ -60,7 +60,7 @@ def test_a_robot_model_declares_its_own_observation_entry(registries):
     """A point robot that also observes its speed |v_i|, declared as one robots.Entry: the
     layout, the world's observation (neighbours and local) and the vector adapter's space all
     read it from the declaration, nothing else is edited."""
-    from formation_np.robots import Entry
+    from formation_np.world.robots import Entry
 
     class SpeedPoint(PointRobot):
         observation = (Entry("speed", 1, "m/s", "|v_i|", lambda world, idx, frame:

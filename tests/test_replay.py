@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from formation_np.replay import ReplayBuffer
+from formation_np.ml.replay import ReplayBuffer
 
 pytestmark = pytest.mark.learner
 

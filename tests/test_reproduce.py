@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_np import plots, reproduce
+from formation_np.evaluation import plots
+from formation_np import reproduce
 
 
 def _refused(capsys, argv):

@@ -6,10 +6,10 @@ import signal
 import numpy as np
 import pytest
 
-from formation_np import checkpoint
-from formation_np.config import preset
-from formation_np.env import FormationEnv
-from formation_np.train import TrainingStopped, read_log, train
+from formation_np.training import checkpoint
+from formation_np.config import config_from_json, config_to_json, preset
+from formation_np.world.env import FormationEnv
+from formation_np.training.harness import TrainingStopped, read_log, train
 
 CFG = preset("smoke").replace(total_transitions=1200, warmup=200, eval_every=400, hidden=(8, 8),
                               eval_random_starts=1)
@@ -179,13 +179,13 @@ def test_a_checkpoint_with_the_old_names_resumes_bit_identical(straight, tmp_pat
 
 def test_the_old_names_are_accepted_by_set_and_stored_as_the_new():
     from formation_np.config import EnvConfig, TrainConfig
-    from formation_np.overrides import parse_override
+    from formation_np.training.overrides import parse_override
     for old, new in (("neighbours", "all"), ("local", "nearest")):
         key, value = parse_override(f"env.observation={old}")
         assert EnvConfig(**{key[4:]: value}).observation == new
         assert EnvConfig(observation=old) == EnvConfig(observation=new)
     assert TrainConfig(learner="maddpg") == TrainConfig(learner="per_agent")
-    assert checkpoint.config_from_json(checkpoint.config_to_json(
+    assert config_from_json(config_to_json(
         TrainConfig(learner="maddpg"))).learner == "per_agent"
     with pytest.raises(ValueError, match="observation"):
         EnvConfig(observation="neighbors")

@@ -1,4 +1,4 @@
-"""A resume continues one task (formation_np.resume_checks): another scenario or another seed is
+"""A resume continues one task (formation_np.training.resume_checks): another scenario or another seed is
 refused, and every metadata key of resume.npz is checked at load, naming the key."""
 import json
 import zipfile
@@ -6,11 +6,11 @@ import zipfile
 import numpy as np
 import pytest
 
-from formation_np import train as train_mod
+from formation_np.training import harness as train_mod
 from formation_np.config import preset
-from formation_np.resume_checks import task_fingerprint
-from formation_np.scenario import Scenario, paper_scenario
-from formation_np.train import train
+from formation_np.training.resume_checks import task_fingerprint
+from formation_np.world.scenario import Scenario, paper_scenario
+from formation_np.training.harness import train
 
 CFG = preset("smoke").replace(total_transitions=400, warmup=200, eval_every=400, hidden=(8, 8),
                               eval_random_starts=1, processes=1)
@@ -152,7 +152,7 @@ def test_a_budget_below_the_work_done_is_refused_naming_transitions(run, tmp_pat
 
 def test_a_real_resume_passes_every_progress_check(run, tmp_path):
     """The counters a run writes pass check_progress at the same and at a larger budget."""
-    from formation_np.resume_checks import check_progress, check_resume_meta
+    from formation_np.training.resume_checks import check_progress, check_resume_meta
     with np.load(run / "resume.npz", allow_pickle=False) as z:
         meta = check_resume_meta(json.loads(str(z["meta_json"])), "resume.npz")
     for budget in (400, 800, 10 ** 6):
@@ -204,7 +204,7 @@ def _meta(**over):
 
 
 def test_next_eval_must_lie_after_the_transitions_within_two_periods():
-    from formation_np.resume_checks import check_progress
+    from formation_np.training.resume_checks import check_progress
     cfg = CFG.replace(total_transitions=10_000)               # eval_every 400 >= n_envs 8
     t, e = 400, cfg.eval_every
     for nxt in (t + 1, t + e, t + 2 * e):
@@ -216,7 +216,7 @@ def test_next_eval_must_lie_after_the_transitions_within_two_periods():
 
 @pytest.mark.parametrize("saved, given", [(0, 7), (7, 0), (3, 4)])
 def test_a_resume_compares_the_seed_whatever_its_value(saved, given):
-    from formation_np.resume_checks import check_resume_meta
+    from formation_np.training.resume_checks import check_resume_meta
     with pytest.raises(ValueError, match=f"--seed {saved}"):
         check_resume_meta(_meta(seed=saved), "r.npz", seed=given)
     check_resume_meta(_meta(seed=saved), "r.npz", seed=saved)   # the same seed, 0 too

@@ -10,10 +10,10 @@ import signal
 import numpy as np
 import pytest
 
-from formation_np import checkpoint
+from formation_np.training import checkpoint
 from formation_np.config import preset
-from formation_np.tasks import TaskWorld
-from formation_np.train import TrainingStopped, train
+from formation_np.world.tasks import TaskWorld
+from formation_np.training.harness import TrainingStopped, train
 
 # 6 environments of 3..8 robots (R = 33 a vector step), 10-step episodes (tasks redrawn every
 # 10 steps), every randomisation on (noise, lossy links, moving references), lr_end = 0.1

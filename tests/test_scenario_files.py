@@ -1,4 +1,4 @@
-"""Scenario files (formation_np.scenario.load_scenario): what the JSON parser would let through
+"""Scenario files (formation_np.world.scenario.load_scenario): what the JSON parser would let through
 silently or explain badly (a key given twice, an integer too long for Python's int), files that
 are not regular files, and a graph no leader reaches, each refused with one message that names
 the file (and the key)."""
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv
-from formation_np.scenario import PAPER_OFFSETS, PAPER_STARTS, load_scenario
+from formation_np.world.env import FormationEnv
+from formation_np.world.scenario import PAPER_OFFSETS, PAPER_STARTS, load_scenario
 
 STARTS = json.dumps([list(p) for p in PAPER_STARTS])
 OFFSETS = json.dumps([list(f) for f in PAPER_OFFSETS])

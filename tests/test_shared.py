@@ -1,15 +1,15 @@
-"""The shared learner (formation_np.shared), its replay rows and the "nearest" observation."""
+"""The shared learner (formation_np.learners.parameter_sharing), its replay rows and the "nearest" observation."""
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formation_np import plain, plain_shared
+from formation_np.learners import plain, plain_shared
 from formation_np.config import EnvConfig, TrainConfig, preset
-from formation_np.env import FormationEnv, observation_slices
-from formation_np.replay import NeighbourhoodReplay
-from formation_np.scenario import Scenario
-from formation_np.shared import SharedMADDPG, critic_width
+from formation_np.world.env import FormationEnv, observation_slices
+from formation_np.ml.replay import NeighbourhoodReplay
+from formation_np.world.scenario import Scenario
+from formation_np.learners.parameter_sharing import SharedMADDPG, critic_width
 
 LOCAL = EnvConfig(observation="nearest", robot="unicycle", k_nearest=3)
 
@@ -198,8 +198,8 @@ def test_shared_update_learns_and_refuses_bad_batches():
 
 
 def test_shared_checkpoint_round_trip(tmp_path):
-    from formation_np import checkpoint
-    from formation_np.evaluate import load_policy
+    from formation_np.training import checkpoint
+    from formation_np.evaluation.rollouts import load_policy
     cfg = preset("general").replace(hidden=(16, 16))
     rng = np.random.default_rng(0)
     ag = SharedMADDPG(25, 2, 3, cfg, rng)

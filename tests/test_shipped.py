@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from formation_np.config import preset
-from formation_np.env import pair_distances
-from formation_np.evaluate import (MIN_PAIR, SUCCESS_TOL, load_policy, metrics, random_starts, rollout,
-                                   shipped_checkpoint)
-from formation_np.scenario import paper_scenario
+from formation_np.world.env import pair_distances
+from formation_np.evaluation.rollouts import (MIN_PAIR, SUCCESS_TOL, load_policy, metrics,
+                                              random_starts, rollout, shipped_checkpoint)
+from formation_np.world.scenario import paper_scenario
 
 ROBOTS = ["unicycle", "point"]
 STEPS = 200    # 40 s at dt = 0.2 s

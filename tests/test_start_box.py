@@ -1,17 +1,17 @@
-"""The box of random starts (formation_np.scenario.start_box): it holds the targets, grows with N
+"""The box of random starts (formation_np.world.scenario.start_box): it holds the targets, grows with N
 at the stated density, and every random start of the package is drawn in it."""
 import json
 
 import numpy as np
 import pytest
 
-from formation_np import evaluate
+from formation_np.evaluation import rollouts as evaluate
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv, nearest_distances
-from formation_np.scenario import (Scenario, load_scenario, paper_scenario, random_positions,
-                                   start_box)
-from formation_np.tasks import random_task
-from formation_np.tasks import start_box as task_start_box
+from formation_np.world.env import FormationEnv, nearest_distances
+from formation_np.world.scenario import (Scenario, load_scenario, paper_scenario, random_positions,
+                                         start_box)
+from formation_np.world.tasks import random_task
+from formation_np.world.tasks import start_box as task_start_box
 from formation_np.config import TaskConfig
 
 

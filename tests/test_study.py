@@ -3,19 +3,19 @@ its own world, and closing notes that follow the numbers."""
 import numpy as np
 import pytest
 
-from formation_np import study
-from formation_np.conditions import Condition, with_noise
-from formation_np.study import main
+from formation_np.evaluation import study
+from formation_np.evaluation.conditions import Condition, with_noise
+from formation_np.evaluation.study import main
 
 
 @pytest.fixture
 def horizon_shipped(tmp_path, monkeypatch):
     """A stand-in for the shipped horizon policy (untrained weights, the horizon preset's
     configuration), so the study's horizon rows are exercised before the real file exists."""
-    from formation_np import checkpoint
+    from formation_np.training import checkpoint
     from formation_np.config import preset
-    from formation_np.env import FormationEnv
-    from formation_np.maddpg import MADDPG
+    from formation_np.world.env import FormationEnv
+    from formation_np.learners.maddpg import MADDPG
     cfg = preset("horizon")
     obs_dim = FormationEnv(config=cfg.env).obs_dim
     agent = MADDPG(4, obs_dim, 2, cfg, np.random.default_rng(0))
@@ -48,7 +48,7 @@ def test_study_quick_writes_tables(tmp_path, monkeypatch):
 
 
 def test_controllers_run_in_their_own_worlds(horizon_shipped):
-    from formation_np.scenario import Scenario
+    from formation_np.world.scenario import Scenario
     ctrl = study.controllers("unicycle")
     assert set(ctrl) == {"learned γ=0.001", "learned horizon γ=0.9", "learned general γ=0.9",
                          "pd_potential", "orca"}
@@ -65,7 +65,7 @@ def test_controllers_run_in_their_own_worlds(horizon_shipped):
     assert {(w.link_dropout, w.initial_estimate) for w in worlds.values()} == {(0.3, "own")}
     assert {n: w.action for n, w in worlds.items()} == actions         # and nothing else
     # a moving reference: the baselines get the desired point's velocity fed forward
-    from formation_np.observation import observation_slices
+    from formation_np.world.observation import observation_slices
     obs = np.zeros((1, 4, 20))                                         # every robot on target, at rest,
     obs[..., observation_slices(4)["rel_pos"]] = 5.0                   # the others far away
     moving, still = Scenario(reference_velocity=(0.1, 0.0, 0.0)), Scenario()
@@ -81,7 +81,7 @@ def test_controllers_run_in_their_own_worlds(horizon_shipped):
 def test_every_rollout_of_a_section_runs_under_its_condition(monkeypatch):
     """section_links: every controller's rollouts run with the robots' own estimates and the
     row's link dropout and switching, in the controller's own world."""
-    from formation_np import evaluate
+    from formation_np.evaluation import rollouts as evaluate
     seen, real = [], evaluate.rollout
     monkeypatch.setattr(evaluate, "rollout", lambda pol, sc, cfg, *a, **k: (seen.append(cfg), real(pol, sc, cfg, *a, **k))[1])
     monkeypatch.setattr(evaluate, "EVAL_SECONDS", 1.0)                 # a few steps, not 40 s
@@ -172,7 +172,7 @@ def no_work(monkeypatch):
     def first_rollout(*a, **k):
         raise _NoRollouts
     monkeypatch.setattr(study, "section_random", first_rollout)
-    monkeypatch.setattr("formation_np.ablation.run_all", first_rollout)   # (main imports it)
+    monkeypatch.setattr("formation_np.evaluation.ablation.run_all", first_rollout)   # (main imports it)
 
 
 @pytest.mark.parametrize("flag", ["--ppo", "--runs"])

@@ -4,11 +4,12 @@ import json
 
 import pytest
 
-from formation_np import study
-from formation_np.study import curve_rows, learner_file, learner_row, main, section_curves
+from formation_np.evaluation import study
+from formation_np.evaluation.study import (curve_rows, learner_file, learner_row, main,
+                                           section_curves)
 from test_study import no_work  # noqa: F401  (the fixture: the study's first work raises)
 
-STARTS = "formation_np.evaluate.evaluate_policy, random, seed 1, 50 starts, 40 s"
+STARTS = "formation_np.evaluation.rollouts.evaluate_policy, random, seed 1, 50 starts, 40 s"
 
 
 def learner(tmp_path, name, curve, evaluation=True, starts=STARTS):

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_np.env import nearest_distances
-from formation_np.scenario import load_scenario
+from formation_np.world.env import nearest_distances
+from formation_np.world.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("swarm_targets", ROOT / "benchmarks" / "swarm_targets.py")

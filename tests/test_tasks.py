@@ -1,16 +1,17 @@
-"""Task randomisation (formation_np.tasks) and the shared learner's training (formation_np.train
-with its parts of formation_np.train_shared)."""
+"""Task randomisation (formation_np.world.tasks) and the shared learner's training (formation_np.train
+with its parts of formation_np.learners.shared)."""
 import csv
 
 import numpy as np
 import pytest
 
-from formation_np import train as train_mod
+from formation_np.training import harness as train_mod
 from formation_np.config import SHAPES, TaskConfig, preset
-from formation_np.env import nearest_distances
-from formation_np.tasks import TaskWorld, draw_start, random_offsets, random_task, shape_points
-from formation_np.train import train
-from formation_np.train_shared import evaluate_shared, validation_tasks
+from formation_np.world.env import nearest_distances
+from formation_np.world.tasks import (TaskWorld, draw_start, random_offsets, random_task,
+                                      shape_points)
+from formation_np.training.harness import train
+from formation_np.learners.shared import evaluate_shared, validation_tasks
 
 
 @pytest.mark.parametrize("kind", SHAPES)
@@ -125,8 +126,8 @@ def recorded_shared_training():
     """A 120-robot-transition shared-learner run (2 environments of 3 robots: R = 6 a vector step,
     warm-up 30, lr_end 0.1) that records, for every vector step, the replay's length when the
     step begins, and for every update the replay's length and the three optimisers' rates."""
-    from formation_np.replay import NeighbourhoodReplay
-    from formation_np.shared import SharedMADDPG
+    from formation_np.ml.replay import NeighbourhoodReplay
+    from formation_np.learners.parameter_sharing import SharedMADDPG
     mp = pytest.MonkeyPatch()
     steps, updates, bufs = [], [], []
     world_step, buf_init, update = TaskWorld.step, NeighbourhoodReplay.__init__, SharedMADDPG.update
@@ -202,7 +203,7 @@ def test_shared_training_acts_on_the_new_episodes_first_observation(monkeypatch)
     """The loop, training the shared learner, computes every action from the observation of the state its worlds
     are in (every group's ``env.observe()``; no sensing noise here, so the two are equal): after
     a restart, the new episode's first observation (t = 0), not the old episode's last one."""
-    import formation_np.train_shared as ts
+    import formation_np.learners.shared as ts
     worlds, seen = [], []
 
     class RecordedWorld(ts.TaskWorld):
@@ -286,7 +287,7 @@ def test_moving_references_turn_both_ways_up_to_turn_max():
 
 
 def test_a_tasks_targets_are_eq15_around_its_reference():
-    from formation_np.consensus import desired_positions
+    from formation_np.world.consensus import desired_positions
     rng = np.random.default_rng(2)
     for _ in range(20):
         sc = random_task(rng, 5, TaskConfig())
@@ -344,7 +345,7 @@ def test_the_stored_neighbourhood_is_the_one_the_robot_observed():
     """The transition's neighbours (nbr, before the step) are the robots of obs_t's slots, nearest
     first; next_nbr are those of next_obs. An alias of the world's array (overwritten by the next
     observation) would store the next step's order with this step's observation."""
-    from formation_np.env import pair_distances
+    from formation_np.world.env import pair_distances
     world, rng = _noisy_world(5, 5, sense_noise_max=0.0, act_noise_max=0.0)
     world.reset(rng)
     env = world.groups[0].env
@@ -378,7 +379,7 @@ def test_the_logged_episode_return_is_the_robots_mean(monkeypatch):
         total_transitions=700, warmup=10_000, batch_size=16, n_envs=2, hidden=(8, 8),
         eval_every=10 ** 6, eval_random_starts=1, buffer_size=10_000,
         env={"episode_steps": 20}, tasks={"n_min": 3, "n_max": 4})
-    from formation_np.train import train
+    from formation_np.training.harness import train
     res = train(cfg, seed=0, progress=lambda s: None)
     ret, want = np.zeros(2), []
     for r, ended, env_of in rec:
@@ -396,8 +397,8 @@ def test_the_paper_formation_trains_on_the_square_alone():
     """TaskConfig.formation="paper": every episode, validation task and world group holds the
     paper's square as given (Table II, not scaled or turned), while the reference still draws
     its centre, angle and motion; and evaluate names any other formation as outside it."""
-    from formation_np.evaluate import outside_training
-    from formation_np.scenario import PAPER_OFFSETS, Scenario, paper_scenario
+    from formation_np.evaluation.rollouts import outside_training
+    from formation_np.world.scenario import PAPER_OFFSETS, Scenario, paper_scenario
     cfg = preset("general")
     tasks = cfg.tasks.replace(formation="paper", n_min=4, n_max=4)
     world = TaskWorld(cfg.env, tasks, 8)

@@ -6,11 +6,11 @@ import sys
 import numpy as np
 import pytest
 
-from formation_np import checkpoint
+from formation_np.training import checkpoint
 from formation_np.config import preset
-from formation_np.env import FormationEnv
-from formation_np.scenario import paper_scenario
-from formation_np.train import train
+from formation_np.world.env import FormationEnv
+from formation_np.world.scenario import paper_scenario
+from formation_np.training.harness import train
 
 SMOKE = preset("smoke")
 
@@ -110,7 +110,7 @@ def test_ablation_cli_smoke(tmp_path):
 
 
 def test_blas_threads_can_be_set_and_read():
-    from formation_np import runtime as blas
+    from formation_np import blas_threads as blas
     before = blas.get_threads()
     if before is None:
         pytest.skip("this numpy has no bundled OpenBLAS")
@@ -130,7 +130,7 @@ def test_bench_quick_json_reports_every_key():
         assert key in d, key
     assert 0 < d["update_ms_p10"] <= d["update_ms_median"] <= d["update_ms_p90"]
     # the shipped (unicycle) setting: O = q 2 + error 2 + relative positions and velocities of the
-    # N - 1 others 2 (N - 1) each + own velocity 2 + heading 2 (the table in formation_np.observation)
+    # N - 1 others 2 (N - 1) each + own velocity 2 + heading 2 (the table in formation_np.world.observation)
     shipped = preset("unicycle")
     n = paper_scenario().n_agents
     assert d["obs_dim"] == 2 + 2 + 4 * (n - 1) + 2 + 2 == FormationEnv(config=shipped.env).obs_dim
@@ -141,13 +141,13 @@ def test_bench_quick_json_reports_every_key():
 def test_keep_freed_memory_takes_on_glibc():
     import platform
 
-    from formation_np import runtime
+    from formation_np import blas_threads as runtime
     ok = runtime.keep_freed_memory()
     assert ok == (platform.system() == "Linux" and platform.libc_ver()[0] == "glibc")
 
 
 def test_bench_phases_cover_the_update_stage_by_stage():
-    from formation_np.bench import time_phases
+    from formation_np.training.bench import time_phases
     ph = time_phases(12, 16, (8, 8), steps=3)
     assert list(ph) == ["sampling", "approximators", "adam_approximators", "critic_targets",
                         "critics", "adam_critics", "actors", "adam_actors", "soft_updates"]
@@ -177,7 +177,7 @@ def test_floor_plan_counts_the_reference_gemms():
     """61 products per agent: approximators 3 x (3 + 3 + 2), targets 3 x 3 + 3 + 3, critic 3 + 5,
     actor path 3 + 3 + 3 + 5; the FLOPs derived from the layer widths (122 470 400 at the reference
     size: N = 4, O = 12, A = 2, hidden 64, batch 130)."""
-    from formation_np.bench import REFERENCE, floor_plan, time_vs_floor
+    from formation_np.training.bench import REFERENCE, floor_plan, time_vs_floor
     ops, flops = floor_plan()
     assert len(ops) == 4 * (3 * (3 + 3 + 2) + 3 * 3 + 3 + 3 + (3 + 5) + (3 + 3 + 3 + 5)) == 244
     assert REFERENCE["obs_dim"] == 12 and REFERENCE["batch"] == 130 and REFERENCE["hidden"] == (64, 64)
@@ -201,10 +201,10 @@ def test_train_throughput_splits_the_loop_and_puts_the_methods_back(monkeypatch)
     import time as time_mod
     ticks = itertools.count()
     monkeypatch.setattr(time_mod, "perf_counter", lambda: next(ticks) * 1e-3)
-    from formation_np.bench import train_throughput
-    from formation_np.env import FormationEnv
-    from formation_np.maddpg import MADDPG
-    from formation_np.parallel import ParallelMADDPG
+    from formation_np.training.bench import train_throughput
+    from formation_np.world.env import FormationEnv
+    from formation_np.learners.maddpg import MADDPG
+    from formation_np.learners.worker import ParallelMADDPG
     before = [MADDPG.update, ParallelMADDPG.update, FormationEnv.step, FormationEnv.reset]
     r = train_throughput(2_000, processes=2)
     assert r["per_s"] > 0

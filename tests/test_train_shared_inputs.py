@@ -3,7 +3,7 @@ memory, its evaluation's work and every task setting are bounded, and every file
 checked, all before the first step, refused in one line (exit 2) naming the setting or file."""
 import pytest
 
-from formation_np import train as train_mod
+from formation_np.training import harness as train_mod
 
 
 def _refused(capsys, out, *argv):

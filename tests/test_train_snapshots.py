@@ -4,10 +4,10 @@ import csv
 import numpy as np
 import pytest
 
-from formation_np import checkpoint
+from formation_np.training import checkpoint
 from formation_np.config import preset
-from formation_np.evaluate import load_policy
-from formation_np.train import train
+from formation_np.evaluation.rollouts import load_policy
+from formation_np.training.harness import train
 
 CFG = preset("smoke").replace(total_transitions=1_600, warmup=300, eval_every=500)
 

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 
 from formation_np.config import PRESETS
-from formation_np.env import FormationEnv, nearest_distances
-from formation_np.scenario import paper_scenario
+from formation_np.world.env import FormationEnv, nearest_distances
+from formation_np.world.scenario import paper_scenario
 
 
 @pytest.fixture(scope="module")
 def vec():
     """formation_np.vector, or a skip when gymnasium is not installed."""
     pytest.importorskip("gymnasium")
-    return importlib.import_module("formation_np.vector")
+    return importlib.import_module("formation_np.adapters.vector")
 
 
 def zeros(env):
@@ -173,7 +173,7 @@ def test_the_default_world_is_horizon(vec):
 
 def grid_scenario(n: int):
     """n robots on a square grid 1.5 m apart, their targets on one 1.2 m apart (a large formation)."""
-    from formation_np.scenario import Scenario
+    from formation_np.world.scenario import Scenario
     side = int(np.ceil(np.sqrt(n)))
     g = np.array([[i % side, i // side] for i in range(n)], float)
     g -= g.mean(0)
@@ -206,7 +206,7 @@ def test_normalize_observation_accepts_other_k_nearest(vec):
     obs, _ = env.reset(seed=0)
     obs, *_ = env.step(np.zeros((env.num_envs, 2), np.float32))
     from formation_np.config import preset
-    from formation_np.observation import observation_slices
+    from formation_np.world.observation import observation_slices
     g = preset("general").env
     width = max(s.stop for s in observation_slices(4, "nearest", g.robot, 5, g.own_state).values())
     assert obs.shape == (env.num_envs, width) and width > 20    # five neighbours' slots, not three
@@ -327,6 +327,7 @@ def test_step_before_reset_and_a_changed_scenario_are_refused(vec):
 def test_without_gymnasium_the_import_fails_with_one_line(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium", None)
     monkeypatch.delitem(sys.modules, "formation_np.vector", raising=False)
+    monkeypatch.delitem(sys.modules, "formation_np.adapters.vector", raising=False)
     with pytest.raises(ImportError) as e:
         importlib.import_module("formation_np.vector")
     assert "pip install -e '.[gymnasium]'" in str(e.value) and "\n" not in str(e.value)

@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_np import plots
-from formation_np.consensus import desired_positions
-from formation_np.exercises import check, segment_distance
-from formation_np.scenario import load_scenario, paper_scenario
+from formation_np.evaluation import plots
+from formation_np.world.consensus import desired_positions
+from formation_np.book.exercises import check, segment_distance
+from formation_np.world.scenario import load_scenario, paper_scenario
 
 
 def exercise_1():

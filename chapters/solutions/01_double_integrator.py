@@ -1,7 +1,7 @@
 """Solutions of chapter 01's exercises (run: python chapters/solutions/01_double_integrator.py)."""
 import numpy as np
 
-from formation_np.exercises import check, pd_alone
+from formation_np.book.exercises import check, pd_alone
 
 
 def exercise_1(dt=0.2):

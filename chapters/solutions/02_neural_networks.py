@@ -1,9 +1,9 @@
 """Solutions of chapter 02's exercises (run: python chapters/solutions/02_neural_networks.py)."""
 import numpy as np
 
-from formation_np import plain
-from formation_np.gradcheck import numerical_grad, rel_error
-from formation_np.nn import MLP
+from formation_np.learners import plain
+from formation_np.ml.gradcheck import numerical_grad, rel_error
+from formation_np.ml.nn import MLP
 
 rng = np.random.default_rng(0)
 

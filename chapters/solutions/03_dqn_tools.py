@@ -1,9 +1,9 @@
 """Solutions of chapter 03's exercises (run: python chapters/solutions/03_dqn_tools.py)."""
 import numpy as np
 
-from formation_np import plain
-from formation_np.optim import Adam, soft_update
-from formation_np.replay import ReplayBuffer
+from formation_np.learners import plain
+from formation_np.ml.optim import Adam, soft_update
+from formation_np.ml.replay import ReplayBuffer
 
 rng = np.random.default_rng(0)
 

@@ -1,9 +1,9 @@
 """Solutions of chapter 04's exercises (run: python chapters/solutions/04_policy_gradients.py)."""
 import numpy as np
 
-from formation_np.exercises import check
-from formation_np.nn import MLP, mse
-from formation_np.optim import Adam
+from formation_np.book.exercises import check
+from formation_np.ml.nn import MLP, mse
+from formation_np.ml.optim import Adam
 
 
 def train_one_step_task(noise=0.3, true_critic=False, updates=3000, seed=0):
@@ -79,7 +79,7 @@ def exercise_4(samples=2000, seed=9):
     slope is -2 (a_1 - 0.7): +0.4 at a_1 = 0.5 (the old critic, fitted with agent 2 near 0.5,
     says 0 there). It must be refitted after every change of agent 2's policy: a critic without
     the others' actions is only right for the policies that made its data."""
-    from formation_np.exercises import A1_AT, A2_MEAN, A2_STD
+    from formation_np.book.exercises import A1_AT, A2_MEAN, A2_STD
     rng = np.random.default_rng(seed)
     a1 = rng.uniform(-1, 1, samples)
     a2 = A2_MEAN + A2_STD * rng.standard_normal(samples)

@@ -1,10 +1,10 @@
 """Solutions of chapter 05's exercises (run: python chapters/solutions/05_maddpg.py)."""
 import numpy as np
 
-from formation_np import plain
+from formation_np.learners import plain
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG
-from formation_np.replay import Batch
+from formation_np.learners.maddpg import MADDPG
+from formation_np.ml.replay import Batch
 
 # 1. A constant target approximator: agent 0's model of agent 2 is approximator k = 1.
 N, O, A, S = 4, 6, 2, 3

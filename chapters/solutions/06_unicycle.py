@@ -1,7 +1,7 @@
 """Solutions of chapter 06's exercises (run: python chapters/solutions/06_unicycle.py)."""
 import numpy as np
 
-from formation_np.exercises import check, one_step_tracking_error, turn_time
+from formation_np.book.exercises import check, one_step_tracking_error, turn_time
 
 
 def exercise_1():

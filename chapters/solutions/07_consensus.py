@@ -1,8 +1,8 @@
 """Solutions of chapter 07's exercises (run: python chapters/solutions/07_consensus.py)."""
 import numpy as np
 
-from formation_np.consensus import Consensus
-from formation_np.exercises import check, steady_lag, switching_halves_error
+from formation_np.world.consensus import Consensus
+from formation_np.book.exercises import check, steady_lag, switching_halves_error
 
 
 def exercise_1(eps=0.25):

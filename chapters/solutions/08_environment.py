@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 
 from formation_np.config import EnvConfig
-from formation_np.env import FormationEnv
-from formation_np.exercises import check, paper_start_rewards, pd_episode_end
-from formation_np.scenario import load_scenario
+from formation_np.world.env import FormationEnv
+from formation_np.book.exercises import check, paper_start_rewards, pd_episode_end
+from formation_np.world.scenario import load_scenario
 
 
 def exercise_1():

@@ -1,9 +1,10 @@
 """Solutions of chapter 09's exercises (run: python chapters/solutions/09_training_results.py)."""
 import numpy as np
 
-from formation_np.evaluate import EVAL_SECONDS, load_policy, metrics, random_starts, rollout, shipped_checkpoint
-from formation_np.exercises import check, shipped_evals
-from formation_np.scenario import paper_scenario
+from formation_np.evaluation.rollouts import (EVAL_SECONDS, load_policy, metrics, random_starts,
+                                              rollout, shipped_checkpoint)
+from formation_np.book.exercises import check, shipped_evals
+from formation_np.world.scenario import paper_scenario
 
 
 def exercise_1():
@@ -48,7 +49,7 @@ def exercise_3(k=300, seed=0):
     sc = paper_scenario()
     p, th = random_starts(np.random.default_rng(seed), k, sc, cfg.env)
     ro = rollout(policy, sc, cfg.env, int(round(EVAL_SECONDS / cfg.env.dt)), p, th)
-    from formation_np.env import pair_distances
+    from formation_np.world.env import pair_distances
     pair_min = pair_distances(ro.p).min(axis=(2, 3)).min(0)                  # (k,)
     final = np.linalg.norm(ro.p[-1] - ro.desired[-1], axis=-1).max(1)        # (k,)
     collision = pair_min < 0.4

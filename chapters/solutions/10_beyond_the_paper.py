@@ -1,12 +1,13 @@
 """Solutions of chapter 10's exercises (run: python chapters/solutions/10_beyond_the_paper.py)."""
 import numpy as np
 
-from formation_np.baselines import orca, pd_potential
+from formation_np.evaluation.baselines import orca, pd_potential
 from formation_np.config import EnvConfig
-from formation_np.observation import observation_slices
-from formation_np.evaluate import load_policy, metrics, random_starts, rollout, shipped_checkpoint
-from formation_np.scenario import Scenario, paper_scenario
-from formation_np.conditions import with_noise
+from formation_np.world.observation import observation_slices
+from formation_np.evaluation.rollouts import (load_policy, metrics, random_starts, rollout,
+                                              shipped_checkpoint)
+from formation_np.world.scenario import Scenario, paper_scenario
+from formation_np.evaluation.conditions import with_noise
 
 
 def keep_right(policy, n_agents: int, robot: str, angle: float = 0.3):

@@ -3,11 +3,11 @@ import time
 
 import numpy as np
 
-from formation_np import plain
+from formation_np.learners import plain
 from formation_np.config import preset
-from formation_np.maddpg import MADDPG
-from formation_np.parallel import ParallelMADDPG, worker_arrays
-from formation_np.replay import Batch
+from formation_np.learners.maddpg import MADDPG
+from formation_np.learners.worker import ParallelMADDPG, worker_arrays
+from formation_np.ml.replay import Batch
 
 N, O, A = 4, 12, 2
 
@@ -106,7 +106,7 @@ def exercise_3(updates=300, S=130):
 if __name__ == "__main__":
     # one BLAS thread, as the CLIs and the chapters use: with two, this process's products
     # would take the worker's core
-    from formation_np import runtime
+    from formation_np import blas_threads as runtime
     runtime.set_threads(1)
     print("11.1 plain / fast by batch size:", {k: round(v, 2) for k, v in exercise_1().items()})
     err = exercise_2()

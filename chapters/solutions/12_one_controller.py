@@ -1,14 +1,14 @@
 """Solutions of chapter 12's exercises (run: python chapters/solutions/12_one_controller.py);
-each answer goes through ``formation_np.exercises.check``."""
+each answer goes through ``formation_np.book.exercises.check``."""
 import numpy as np
 
-from formation_np import runtime
-from formation_np.bench import time_learner
+from formation_np import blas_threads as runtime
+from formation_np.training.bench import time_learner
 from formation_np.config import EnvConfig, TrainConfig
-from formation_np.env import FormationEnv
-from formation_np.exercises import check, random_step_replay
-from formation_np.scenario import Scenario
-from formation_np.shared import SharedMADDPG
+from formation_np.world.env import FormationEnv
+from formation_np.book.exercises import check, random_step_replay
+from formation_np.world.scenario import Scenario
+from formation_np.learners.parameter_sharing import SharedMADDPG
 
 runtime.cli_default(None)        # one BLAS thread, as the CLIs and the chapters use
 
