@@ -153,6 +153,9 @@ class LearnerSpec:
         its update at, for N robots
     reference_memory(n_agents) -> int : the estimated peak memory, bytes, of that timing (the
         learner, a replay of random data and its worlds), refused by the bench beyond the bound
+    widen_init(arrays, old_cfg, cfg) -> arrays : a checkpoint's arrays fitted to this run's
+        networks when the run sees more neighbours than the checkpoint (``train --init`` across
+        ``env.k_nearest``); None: the shapes must match
     """
     name: str
     unit: str
@@ -169,6 +172,7 @@ class LearnerSpec:
     any_formation: bool = False
     reference_config: Callable | None = None
     reference_memory: Callable | None = None
+    widen_init: Callable | None = None
 
 
 @dataclass

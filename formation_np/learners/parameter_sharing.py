@@ -56,7 +56,8 @@ from formation_np.config import TrainConfig
 from formation_np.ml.distributions import (clamp_log_std, gaussian_entropy,
                                            gaussian_log_prob_and_grads)
 from formation_np.ml.actor_critic import NETWORKS, ActorCritic
-from formation_np.ml.nn import MLP, mse
+from formation_np.ml.nn import MLP, mse, widen_input
+from formation_np.world.observation import observation_slices
 
 
 #: neighbour slots on which ``approx_error`` is measured each update
@@ -75,6 +76,52 @@ def network_sizes(obs_dim: int, act_dim: int, k: int, config: TrainConfig) -> di
     O, A, H = int(obs_dim), int(act_dim), tuple(config.hidden)
     return {"actors": ((O, *H, A), 1), "critics": ((critic_width(O, A, k), *H, 1), 1),
             "approx": ((O, *H, 2 * A), 1)}
+
+
+def neighbour_rows(k_old: int, k_new: int, act_dim: int, robot: str = "unicycle",
+                   own_state: bool = True) -> dict:
+    """Where every input of the networks for ``k_old`` neighbour slots sits in the networks for
+    ``k_new >= k_old``: name -> (rows (in_old,), in_new), for :func:`formation_np.ml.nn.widen_input`.
+    The k slots are in the order of distance (nearest first) in the observation and the critic
+    alike, so old slot s is new slot s and the new slots are the farther neighbours."""
+    old, new = (observation_slices(2, "nearest", robot, k, own_state) for k in (k_old, k_new))
+    obs = np.concatenate([np.arange(s.stop - s.start) + new[name].start for name, s in old.items()])
+    O_new = max(s.stop for s in new.values())
+    slot = np.concatenate([obs, O_new + np.arange(act_dim)])          # [o_j, a_j] of one slot
+    critic = np.concatenate([s * (O_new + act_dim) + slot for s in range(k_old + 1)]
+                            + [(k_new + 1) * (O_new + act_dim) + np.arange(k_old)])   # the mask bits
+    return {"actors": (obs, O_new), "approx": (obs, O_new),
+            "critics": (critic, critic_width(O_new, act_dim, k_new))}
+
+
+def widen_neighbours(arrays: dict, old: TrainConfig, cfg: TrainConfig, act_dim: int = 2) -> dict:
+    """A checkpoint's arrays for ``old.env.k_nearest`` neighbour slots fitted to the networks of
+    ``cfg`` with more: every network, its target and Adam's moments widened by
+    :func:`formation_np.ml.nn.widen_input` (zero weights on the new slots, so at the start the
+    wider policy and critic compute what the checkpoint's did: the farther neighbours are
+    learned from there). The "network surgery" by which OpenAI Five (Berner et al. 2019) kept
+    training through changes of its observation; here a second stage that sees more of a crowd
+    starts from a first stage that saw three."""
+    k_old, k_new = old.env.k_nearest, cfg.env.k_nearest
+    if k_new < k_old:
+        raise ValueError(f"k_nearest: a checkpoint of {k_old} neighbour slots can only be widened, "
+                         f"got {k_new}")
+    for field in ("robot", "observation", "own_state"):
+        if getattr(old.env, field) != getattr(cfg.env, field):
+            raise ValueError(f"env.{field}: the checkpoint has {getattr(old.env, field)!r}, this run "
+                             f"{getattr(cfg.env, field)!r}; only k_nearest may differ")
+    if tuple(old.hidden) != tuple(cfg.hidden):
+        raise ValueError(f"hidden: the checkpoint has {tuple(old.hidden)}, this run {tuple(cfg.hidden)}")
+    O_old = max(s.stop for s in observation_slices(2, "nearest", old.env.robot, k_old,
+                                                   old.env.own_state).values())
+    sizes = network_sizes(O_old, act_dim, k_old, old)
+    out = dict(arrays)
+    for name, (rows, n_in) in neighbour_rows(k_old, k_new, act_dim, cfg.env.robot,
+                                             cfg.env.own_state).items():
+        for key in ("params", "target", "adam.M", "adam.V"):
+            if f"{name}.{key}" in arrays:
+                out[f"{name}.{key}"] = widen_input(arrays[f"{name}.{key}"], sizes[name][0], rows, n_in)
+    return out
 
 
 class SharedMADDPG(ActorCritic):

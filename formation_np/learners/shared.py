@@ -38,7 +38,7 @@ from formation_np.learners import Evaluation, LearnerSpec
 from formation_np.learners.worker import ParallelSharedMADDPG
 from formation_np.ml.replay import NeighbourhoodReplay
 from formation_np.world.scenario import paper_scenario
-from formation_np.learners.parameter_sharing import SharedMADDPG, network_sizes
+from formation_np.learners.parameter_sharing import SharedMADDPG, network_sizes, widen_neighbours
 from formation_np.world.tasks import TaskWorld, draw_start, random_task, start_box
 from formation_np.learners.per_agent import LOOP_COLUMNS
 
@@ -203,4 +203,4 @@ SPEC = LearnerSpec(
     takes_scenario=False, any_formation=True,
     reference_config=lambda n_agents: preset("general").replace(
         batch_size=256 * n_agents, tasks={"n_min": n_agents, "n_max": n_agents}),
-    reference_memory=reference_memory)
+    reference_memory=reference_memory, widen_init=widen_neighbours)

@@ -354,3 +354,38 @@ def mse(pred: np.ndarray, target: np.ndarray):
     per_net = pred[0].size if pred.ndim == 3 else pred.size
     err = pred - target
     return float((err * err).sum() / per_net), err * (2.0 / per_net)
+
+
+def widen_input(flat: np.ndarray, sizes, rows, n_in: int) -> np.ndarray:
+    """The parameters of a stack of MLPs of layer widths ``sizes``, moved into one whose input
+    has ``n_in`` entries: old input j becomes new input ``rows[j]``, and the new inputs get zero
+    weights, so the wider network computes the same function of the old inputs, whatever the
+    new ones hold (a function-preserving widening: Net2Net, Chen et al. 2016). Every layer
+    past the first is copied unchanged.
+
+    flat : (K, P) parameters in :class:`MLP`'s layout (or Adam's moments of them, for which a
+        zero row is the moment of a weight that has not moved yet)
+    sizes : (in, h1, ..., out) of the network ``flat`` belongs to
+    rows : (in,) distinct integers in [0, n_in)
+    Returns (K, P') for widths (n_in, h1, ..., out).
+    """
+    sizes = tuple(int(s) for s in sizes)
+    flat = np.asarray(flat)
+    n_old, n_out = sizes[0], sizes[1]
+    P = sum(i * o + o for i, o in zip(sizes[:-1], sizes[1:]))
+    if flat.ndim != 2 or flat.shape[1] != P:
+        raise ValueError(f"flat must have shape (K, {P}) for sizes {sizes}, got {flat.shape}")
+    rows = np.asarray(rows)
+    if rows.shape != (n_old,) or rows.dtype.kind not in "iu":
+        raise ValueError(f"rows must be {n_old} integers (one per old input), got shape {rows.shape} "
+                         f"dtype {rows.dtype}")
+    if int(n_in) != n_in or n_in < n_old:
+        raise ValueError(f"n_in must be an integer >= {n_old} (the old input width), got {n_in!r}")
+    if len(np.unique(rows)) != n_old or rows.min(initial=0) < 0 or rows.max(initial=0) >= n_in:
+        raise ValueError(f"rows must be distinct and in [0, {n_in}), got {rows.tolist()}")
+    K, first = flat.shape[0], (n_old + 1) * n_out
+    old = flat[:, :first].reshape(K, n_old + 1, n_out)      # [W_1; b_1], MLP._views' layout
+    new = np.zeros((K, int(n_in) + 1, n_out), flat.dtype)
+    new[:, rows] = old[:, :-1]
+    new[:, -1] = old[:, -1]
+    return np.concatenate([new.reshape(K, -1), flat[:, first:]], axis=1)

@@ -142,7 +142,7 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if resume and init is not None:
         raise ValueError("init starts a new run and resume continues one: give one of them")
-    init_arrays = None if init is None else _init_arrays(init, cfg)
+    init_arrays = None if init is None else _init_arrays(init, cfg, spec)
     rng = np.random.default_rng(seed)
     snaps = cli.output_dir(snapshots, "snapshots") if snapshots is not None else None
     spec.check_bounds(cfg, scenario)
@@ -160,14 +160,23 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
                 lock.release()
 
 
-def _init_arrays(path, cfg: TrainConfig) -> dict:
-    """The learner's arrays in the training checkpoint ``path``, checked against ``cfg``."""
+def _init_arrays(path, cfg: TrainConfig, spec) -> dict:
+    """The learner's arrays in the training checkpoint ``path``, checked against ``cfg`` (and
+    widened by the learner's ``widen_init`` when ``cfg`` sees more neighbours)."""
     arrays, icfg, _ = checkpoint.load(path)
     if icfg.learner != cfg.learner:
         raise ValueError(f"init: {path} holds a {icfg.learner!r} learner, this run trains {cfg.learner!r}")
     if not any(k.startswith("critics.") for k in arrays):
         raise ValueError(f"init: {path} holds only a policy (a shipped or exported file); give a "
                          "training checkpoint (a run's best.npz or final.npz)")
+    if icfg.env.k_nearest != cfg.env.k_nearest and cfg.env.observation == "nearest":
+        if spec.widen_init is None:
+            raise ValueError(f"init: {path} sees {icfg.env.k_nearest} neighbours, this run "
+                             f"{cfg.env.k_nearest}; the {cfg.learner!r} learner cannot widen its networks")
+        try:
+            arrays = spec.widen_init(arrays, icfg, cfg)
+        except ValueError as e:
+            raise ValueError(f"init: {e}") from None
     return arrays
 
 
