@@ -36,7 +36,10 @@ checkpoint holds and what an inexact resume does are in :mod:`formation_np.train
 as Long et al. (2018) train 58 robots from the policy trained on 20. The replay buffer, the
 schedules (exploration noise, learning rates) and the counters start anew; the configuration
 may differ in anything but the networks' shapes (say, larger teams in ``tasks.large_sizes``),
-and the learner must be the same.
+and the learner must be the same. One change of shape is allowed: more neighbour slots
+(``--set env.k_nearest=6`` from a checkpoint of 3), for which the learner's ``widen_init``
+(:func:`formation_np.learners.parameter_sharing.widen_neighbours`) gives the new inputs zero
+weights, so the run starts from the checkpoint's policy exactly.
 
 The logs are :mod:`formation_np.training.logs`; ``--set`` is parsed by :mod:`formation_np.training.overrides`.
 

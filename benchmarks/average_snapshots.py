@@ -1,0 +1,80 @@
+"""Averaged weights against the swings: the deployed actors of a run's last snapshots, averaged.
+
+    python benchmarks/average_snapshots.py DIR [--last K ...] [--end T]
+
+``DIR`` holds a shared-learner run's ``snapshot_T.npz`` files (``python benchmarks/general_curve.py
+--snapshots DIR``, or ``train(snapshots=DIR)``: one each evaluation). For every K of ``--last``
+the deployed actors (``actors.target`` under ``deploy_target_actor``, else ``actors.params``) of
+the K snapshots ending at ``--end`` (default: the last) are averaged, weight by weight (the
+stochastic weight averaging of Izmailov et al. 2018, tried against deep RL's swings by Nikishin
+et al. 2018), and the averaged policy is validated exactly as training validates
+(:func:`formation_np.learners.shared.evaluate_shared` on its fixed set). One line per K.
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from formation_np import blas_threads, learners
+from formation_np.learners.shared import evaluate_shared, validation_tasks
+from formation_np.training import checkpoint
+
+SHOWN = ("val_success", "val_steady_speed_rms_static", "val_action_sign_flip_rate",
+         "val_final_error_mean", "paper_strict")
+
+
+def snapshots(folder: Path) -> list:
+    """(T, path) of the folder's snapshot files in the order of T (robot-transitions)."""
+    found = [(int(m.group(1)), p) for p in folder.glob("snapshot_*.npz")
+             if (m := re.fullmatch(r"snapshot_(\d+)\.npz", p.name))]
+    return sorted(found)
+
+
+def averaged_policy(paths: list):
+    """The policy whose deployed actor is the mean of the files' deployed actors, and its config."""
+    arrays, cfg, meta = checkpoint.load(paths[-1])
+    key = "actors.target" if cfg.deploy_target_actor and "actors.target" in arrays else "actors.params"
+    stack = [checkpoint.load(p)[0][key] for p in paths]
+    if len({a.shape for a in stack}) != 1:
+        raise ValueError("snapshots hold actors of different shapes: not one run")
+    mean = np.mean([a.astype(np.float64) for a in stack], axis=0).astype(stack[-1].dtype)
+    spec = learners.get(cfg.learner)
+    agent = spec.from_meta(cfg, meta, np.random.default_rng(0))
+    agent.load_arrays({**arrays, "actors.params": mean, "actors.target": mean}, policy_only=True)
+    return agent.policy, cfg
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folder", type=Path)
+    ap.add_argument("--last", type=int, nargs="+", default=[1, 2, 4, 8, 12, 16])
+    ap.add_argument("--end", type=int, default=None, help="the last snapshot's T (default: the last)")
+    args = ap.parse_args(argv)
+    found = snapshots(args.folder)
+    if not found:
+        print(f"error: {args.folder}: no snapshot_T.npz files", file=sys.stderr)
+        return 2
+    if args.end is not None:
+        found = [(t, p) for t, p in found if t <= args.end]
+    bad = [k for k in args.last if not 1 <= k <= len(found)]
+    if bad:
+        print(f"error: --last {bad[0]}: give 1..{len(found)} (the snapshots up to --end)", file=sys.stderr)
+        return 2
+    blas_threads.set_threads(1)
+    val = None
+    for k in args.last:
+        chosen = found[-k:]
+        policy, cfg = averaged_policy([p for _, p in chosen])
+        val = val or validation_tasks(cfg.tasks, cfg.env, cfg.eval_random_starts)
+        ev = evaluate_shared(policy, cfg, val)
+        print(f"K {k:3d} ({chosen[0][0]}..{chosen[-1][0]}): "
+              + "  ".join(f"{name} {ev[name]:.3f}" for name in SHOWN), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
