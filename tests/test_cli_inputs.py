@@ -280,7 +280,7 @@ PARALLEL = [
 ]
 
 PLAN = {"train": TRAIN, "evaluate": EVALUATE, "reproduce": REPRODUCE, "ablation": ABLATION,
-        "study": STUDY, "bench": BENCH, "__main__": PACKAGE, "parallel": PARALLEL,
+        "study": STUDY, "bench": BENCH, "__main__": PACKAGE, "learners.worker": PARALLEL,
         "benchmarks/general_targets.py": GENERAL_TARGETS,
         "benchmarks/generalisation_ablation.py": GENERALISATION_ABLATION}
 
