@@ -1,6 +1,6 @@
 """Averaged weights against the swings: the deployed actors of a run's last snapshots, averaged.
 
-    python benchmarks/average_snapshots.py DIR [--last K ...] [--end T]
+    python benchmarks/average_snapshots.py DIR [--last K ...] [--end T] [--write FILE]
 
 ``DIR`` holds a shared-learner run's ``snapshot_T.npz`` files (``python benchmarks/general_curve.py
 --snapshots DIR``, or ``train(snapshots=DIR)``: one each evaluation). For every K of ``--last``
@@ -9,6 +9,8 @@ the K snapshots ending at ``--end`` (default: the last) are averaged, weight by 
 stochastic weight averaging of Izmailov et al. 2018, tried against deep RL's swings by Nikishin
 et al. 2018), and the averaged policy is validated exactly as training validates
 (:func:`formation_np.learners.shared.evaluate_shared` on its fixed set). One line per K.
+``--write FILE`` saves the average of the first K given as a policy file (the actor alone), which
+``python -m formation_np.evaluate --checkpoint FILE`` and the target benchmarks read.
 """
 from __future__ import annotations
 
@@ -34,18 +36,31 @@ def snapshots(folder: Path) -> list:
     return sorted(found)
 
 
-def averaged_policy(paths: list):
-    """The policy whose deployed actor is the mean of the files' deployed actors, and its config."""
+def averaged_actor(paths: list):
+    """The mean of the files' deployed actors (P,) and the last file's (arrays, config, meta)."""
     arrays, cfg, meta = checkpoint.load(paths[-1])
     key = "actors.target" if cfg.deploy_target_actor and "actors.target" in arrays else "actors.params"
     stack = [checkpoint.load(p)[0][key] for p in paths]
     if len({a.shape for a in stack}) != 1:
         raise ValueError("snapshots hold actors of different shapes: not one run")
     mean = np.mean([a.astype(np.float64) for a in stack], axis=0).astype(stack[-1].dtype)
-    spec = learners.get(cfg.learner)
-    agent = spec.from_meta(cfg, meta, np.random.default_rng(0))
+    return mean, arrays, cfg, meta
+
+
+def averaged_policy(paths: list):
+    """The policy whose deployed actor is the mean of the files' deployed actors, and its config."""
+    mean, arrays, cfg, meta = averaged_actor(paths)
+    agent = learners.get(cfg.learner).from_meta(cfg, meta, np.random.default_rng(0))
     agent.load_arrays({**arrays, "actors.params": mean, "actors.target": mean}, policy_only=True)
     return agent.policy, cfg
+
+
+def write_policy(paths: list, dst) -> None:
+    """A policy file of the averaged actor (as :func:`formation_np.training.checkpoint.export_policy`
+    writes one: the actor alone, the last snapshot's config and sizes), for ``evaluate --checkpoint``."""
+    mean, _, cfg, meta = averaged_actor(paths)
+    checkpoint.save(dst, {"actors.params": mean.astype(np.float32)}, cfg,
+                    {k: meta[k] for k in ("n_agents", "obs_dim", "seed") if k in meta})
 
 
 def main(argv=None) -> int:
@@ -53,6 +68,8 @@ def main(argv=None) -> int:
     ap.add_argument("folder", type=Path)
     ap.add_argument("--last", type=int, nargs="+", default=[1, 2, 4, 8, 12, 16])
     ap.add_argument("--end", type=int, default=None, help="the last snapshot's T (default: the last)")
+    ap.add_argument("--write", type=Path, default=None, metavar="FILE",
+                    help="also write the average of the first --last K as a policy file")
     args = ap.parse_args(argv)
     found = snapshots(args.folder)
     if not found:
@@ -65,6 +82,8 @@ def main(argv=None) -> int:
         print(f"error: --last {bad[0]}: give 1..{len(found)} (the snapshots up to --end)", file=sys.stderr)
         return 2
     blas_threads.set_threads(1)
+    if args.write is not None:
+        write_policy([p for _, p in found[-args.last[0]:]], args.write)
     val = None
     for k in args.last:
         chosen = found[-k:]

@@ -288,6 +288,7 @@ TRAIN_RANGES = {
     "total_transitions": (1, 1 << 40), "eval_every": (1, 1 << 40),
     "eval_random_starts": (0, 100_000), "gamma": (0.0, 1.0),    # (gamma < 1: checked above)
     "processes": (1, 2), "lr_end": (1e-6, 1.0),  # (and > 0: checked above)
+    "average_from": (0.0, 1.0),                  # (< 1: checked above)
 }
 
 #: TaskConfig's numeric fields (its spacing, a pair, is checked in TaskConfig): team sizes,
@@ -577,6 +578,13 @@ class TrainConfig:
     about 1/tau updates, instead of the live ones. Measured on 200 random starts: 0.95 -> 0.97
     and 0.46 -> 0.79 success for the final weights of two runs (weight averaging damps the
     swings between checkpoints)."""
+    average_from: float = 0.0
+    """From which fraction of ``total_transitions`` the deployed actor is also averaged over the
+    run's evaluations (stochastic weight averaging, :mod:`formation_np.training.averaging`): the
+    average is evaluated beside the live policy at each evaluation and kept as ``best.npz`` when
+    it scores higher. It never trains, so the run's numbers are unchanged. 0: off. Measured on
+    four seeds of the `general` preset with 0.5 (``figures/general.md``): one seed's best turned
+    from circling its targets to resting; the other three kept their single checkpoints."""
     dtype: str = "float32"
     """Floating-point type of the networks during training ("float32" or "float64")."""
     lr_end: float = 1.0
@@ -628,6 +636,9 @@ class TrainConfig:
         for name in ("warmup", "noise_decay"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be an integer >= 0 (transitions), got {getattr(self, name)!r}")
+        if not 0.0 <= self.average_from < 1.0:
+            raise ValueError(f"average_from must lie in [0, 1) (a fraction of the budget; 0: off), "
+                             f"got {self.average_from}")
         if not 0.0 < self.lr_end <= 1.0:
             raise ValueError(f"lr_end must lie in (0, 1] (a fraction of the learning rates), got {self.lr_end}")
         for name in ("action_reg", "entropy_weight"):

@@ -61,8 +61,8 @@ def test_an_absurd_finite_value_is_refused_naming_the_field_and_range(where, nam
 
 @pytest.mark.parametrize("cls, table", TABLES)
 def test_the_ends_of_each_range_are_accepted(cls, table):
-    # (n_min, n_max: ordered, checked together below)
-    special = {"link_dropout", "gamma", "buffer_size", "batch_size", "noise_end", "noise_start",
+    # (n_min, n_max: ordered, checked together below; gamma and average_from: [0, 1))
+    special = {"link_dropout", "gamma", "average_from", "buffer_size", "batch_size", "noise_end", "noise_start",
                "n_min", "n_max"}
     if cls is TaskConfig:
         TaskConfig(n_min=2, n_max=2)

@@ -9,7 +9,9 @@ go into the replay buffer, ended environments restart, and all agents take ``upd
 updates. Around it this module adds what a long run needs. Every ``eval_every``
 transitions the noise-free policy is rolled out for 40 s from the paper's start and from a fixed
 set of random starts; the best evaluation so far is saved as ``DIR/best.npz``, because a policy's
-quality swings from one evaluation to the next. The last state is ``DIR/final.npz``.
+quality swings from one evaluation to the next. With ``average_from`` > 0 the deployed actor is
+also averaged over the evaluations from that fraction of the budget on, and the average,
+evaluated alike, is a candidate for ``best.npz`` too (:mod:`formation_np.training.averaging`). The last state is ``DIR/final.npz``.
 
 Files in DIR: ``episodes.csv`` (one row per finished episode: the learning curve of Fig. 2),
 ``evals.csv`` (one row per evaluation; both headers are written when the run starts),
@@ -66,6 +68,7 @@ from pathlib import Path
 import numpy as np
 
 from formation_np.training import checkpoint
+from formation_np.training.averaging import ActorAverage, deployed_key
 from formation_np import cli, learners
 from formation_np.ml.actor_critic import NonFiniteLossError
 from formation_np.config import DEFAULT_PRESET, PRESETS, TRAIN_RANGES, TrainConfig, preset
@@ -100,6 +103,8 @@ class TrainResult:
     best: dict | None = None
     seconds: float = 0.0
     first_success: dict | None = None
+    average: ActorAverage | None = None             # the deployed actor's running mean (average_from)
+    average_evals: list = field(default_factory=list)   # the average's evaluations, as ``evals``
 
 
 def _evaluate(agent, evaluation, loop: LoopState, res: TrainResult, t0: float) -> dict:
@@ -111,6 +116,21 @@ def _evaluate(agent, evaluation, loop: LoopState, res: TrainResult, t0: float) -
     res.evals.append(ev)
     if evaluation.success(ev) and res.first_success is None:
         res.first_success = ev
+    return ev
+
+
+def _evaluate_average(spec, agent, cfg, env, evaluation, loop: LoopState, res: TrainResult,
+                      t0: float) -> dict | None:
+    """Add the deployed actor to the run's average (from ``average_from`` of the budget on) and
+    evaluate the average as the live policy was (:mod:`formation_np.training.averaging`)."""
+    avg = res.average
+    if avg is None or loop.transitions < avg.start:
+        return None
+    avg.add(agent.arrays()[deployed_key(cfg)])
+    ev = evaluation.run(avg.learner(spec, cfg, spec.meta(env, {})))
+    ev.update(transitions=loop.transitions, updates=agent.updates,
+              seconds=round(time.perf_counter() - t0, 2), averaged=avg.count)
+    res.average_evals.append(ev)
     return ev
 
 
@@ -211,7 +231,7 @@ def _train_locked(spec, cfg, scenario, seed, out, resume, progress, progress_eve
 
 def _train_agent(spec, agent, cfg, scenario, seed, out, resume, progress, progress_every,
                  save_replay, rng, env, snaps=None):
-    res = TrainResult(agent)
+    res = TrainResult(agent, average=ActorAverage.from_config(cfg))
     buf = spec.replay(env, cfg)
     with_replay = replay_decision(save_replay, buf)
     evaluation = spec.evaluation(cfg, scenario)
@@ -272,6 +292,13 @@ def _train_agent(spec, agent, cfg, scenario, seed, out, resume, progress, progre
                         if out is not None:
                             checkpoint.save(out / "best.npz", agent.arrays(), cfg,
                                             spec.meta(env, {"eval": ev, "seed": seed}))
+                    ev_avg = _evaluate_average(spec, agent, cfg, env, evaluation, loop, res, t0)
+                    if ev_avg is not None and evaluation.score(ev_avg) > evaluation.score(res.best):
+                        res.best = ev_avg
+                        if out is not None:
+                            checkpoint.save(out / "best.npz", res.average.arrays(agent.arrays()), cfg,
+                                            spec.meta(env, {"eval": ev_avg, "seed": seed,
+                                                            "averaged": res.average.count}))
                     if snaps is not None:
                         checkpoint.save(snaps / f"snapshot_{loop.transitions}.npz", agent.arrays(), cfg,
                                         spec.meta(env, {"eval": ev, "seed": seed,
@@ -279,6 +306,9 @@ def _train_agent(spec, agent, cfg, scenario, seed, out, resume, progress, progre
                     save_resume()
                     progress(f"  eval @ {loop.transitions}: {evaluation.describe(ev)}"
                              + ("  <- best" if res.best is ev else ""))
+                    if ev_avg is not None:
+                        progress(f"  averaged over {res.average.count}: {evaluation.describe(ev_avg)}"
+                                 + ("  <- best" if res.best is ev_avg else ""))
                 if stop.requested is not None:
                     break
                 now = time.perf_counter()

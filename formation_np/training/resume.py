@@ -88,6 +88,7 @@ def _resume_specs(agent, env: World, buf: ReplayBuffer) -> dict:
     specs["loop.recent"] = ((None, 2), "f")
     specs["replay.rows"] = ((None, buf.rows.shape[1]), "f")
     learner = agent.arrays()
+    specs["average.actor"] = (learner["actors.params"].shape, "f")     # the averaged actor (average_from)
     for old, new in _ADAM_FORMAT_1.items():
         if new in learner:
             specs[old] = (learner[new].shape, "f")
@@ -122,7 +123,10 @@ def save_state(path: Path, spec: LearnerSpec, agent, cfg: TrainConfig, env: Worl
     rep = buf.state()
     if with_replay:
         arrays["replay.rows"] = rep["rows"]
+    avg_arrays, avg_meta = res.average.state() if res.average is not None else ({}, {})
+    arrays.update(avg_arrays)
     info = spec.meta(env, {
+        **avg_meta,
         "transitions": loop.transitions, "episodes": loop.episodes, "seed": seed,
         "next_eval": loop.next_eval, "rng_state": rng.bit_generator.state,
         "env_generators": gens, "best": res.best, "first_success": res.first_success,
@@ -168,6 +172,8 @@ def load_state(path: Path, spec: LearnerSpec, cfg: TrainConfig, agent, env: Worl
     except (TypeError, ValueError, KeyError) as e:
         raise ValueError(f"{path}: unusable rng_state ({e})") from None
     res.best, res.first_success = meta.get("best"), meta.get("first_success")
+    if res.average is not None:
+        res.average.load_state(arrays, meta, path)
     loop = LoopState(obs=None, ep_ret=np.zeros(env.B), transitions=meta["transitions"],
                      episodes=meta["episodes"])
     loop.next_eval = meta.get("next_eval") or (loop.transitions // cfg.eval_every + 1) * cfg.eval_every
