@@ -717,7 +717,9 @@ PRESETS = {
 # (``--init``: from scratch these crowds drown the small teams' learning, figures/general.md)
 PRESETS["swarm"] = PRESETS["general"].replace(
     total_transitions=2_000_000, updates_per_step=3, noise_start=0.2, noise_decay=1_000_000,
-    tasks={"large_sizes": (12, 16, 24)}, average_from=0.0)    # (the average: not measured here)
+    tasks={"large_sizes": (12, 16, 24)},
+    # (the average never won in this stage: seeds 0 and 2 keep their checkpoints, figures/general.md)
+    average_from=0.0)
 DEFAULT_PRESET = "unicycle"
 
 
