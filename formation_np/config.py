@@ -583,9 +583,11 @@ class TrainConfig:
     run's evaluations (stochastic weight averaging, :mod:`formation_np.training.averaging`): the
     average is evaluated beside the live policy at each evaluation and kept as ``best.npz`` when
     it scores higher. It never trains, so the run's numbers are unchanged. 0: off. Measured on
-    four seeds of the `general` preset with 0.5 (``figures/general.md``): one seed's best turned
-    from circling its targets at 9.1 cm/s to resting on the square; the other three kept their
-    single checkpoints (the shipped one among them)."""
+    four seeds of the `general` preset with 0.5 (``figures/general.md``): three keep their single
+    checkpoints; for one the average wins and rests on the square where its checkpoint circled
+    at 9.1 cm/s, but no longer follows a reference moving at 0.15-0.2 m/s (0 % where the
+    checkpoint had 61-100 %): the average is a gentler policy, not a better one, so the presets
+    leave it off. In the `swarm` stage it never won (two seeds)."""
     dtype: str = "float32"
     """Floating-point type of the networks during training ("float32" or "float64")."""
     lr_end: float = 1.0
@@ -692,11 +694,9 @@ PRESETS = {
     # noise in a quarter of the episodes; the observation carries none of the robot's own motion
     # (own_state=False, the neighbours' velocities absolute: issue 28, what made it stop at its
     # target); the approximator on the second core (processes=2: the same numbers as one);
-    # every choice an A/B of figures/general.md; the deployed actor averaged over the second half
-    # of the run as a candidate for best.npz (average_from=0.5: of four seeds, one turned from
-    # circling to resting, three kept their checkpoints)
+    # every choice an A/B of figures/general.md (average_from stays 0: measured, the averaged
+    # candidate traded one seed's circling for its fast moving references)
     "general": TrainConfig(gamma=0.9, total_transitions=6_000_000, learner="shared", processes=2,
-                           average_from=0.5,
                            batch_size=1024, buffer_size=1_000_000, n_envs=36, warmup=20_000,
                            noise_decay=2_000_000, eval_every=200_000, eval_random_starts=4, lr_end=0.1,
                            tasks=TaskConfig(hard_start_prob=0.3, lossy_fraction=0.0, noise_prob=0.25),
@@ -717,9 +717,7 @@ PRESETS = {
 # (``--init``: from scratch these crowds drown the small teams' learning, figures/general.md)
 PRESETS["swarm"] = PRESETS["general"].replace(
     total_transitions=2_000_000, updates_per_step=3, noise_start=0.2, noise_decay=1_000_000,
-    tasks={"large_sizes": (12, 16, 24)},
-    # (the average never won in this stage: seeds 0 and 2 keep their checkpoints, figures/general.md)
-    average_from=0.0)
+    tasks={"large_sizes": (12, 16, 24)})
 DEFAULT_PRESET = "unicycle"
 
 
