@@ -24,6 +24,7 @@ import numpy as np
 from formation_np import blas_threads, learners
 from formation_np.learners.shared import evaluate_shared, validation_tasks
 from formation_np.training import checkpoint
+from formation_np.training.averaging import ActorAverage, deployed_key
 
 SHOWN = ("val_success", "val_steady_speed_rms_static", "val_action_sign_flip_rate",
          "val_final_error_mean", "paper_strict")
@@ -36,31 +37,27 @@ def snapshots(folder: Path) -> list:
     return sorted(found)
 
 
-def averaged_actor(paths: list):
-    """The mean of the files' deployed actors (P,) and the last file's (arrays, config, meta)."""
-    arrays, cfg, meta = checkpoint.load(paths[-1])
-    key = "actors.target" if cfg.deploy_target_actor and "actors.target" in arrays else "actors.params"
-    stack = [checkpoint.load(p)[0][key] for p in paths]
-    if len({a.shape for a in stack}) != 1:
-        raise ValueError("snapshots hold actors of different shapes: not one run")
-    mean = np.mean([a.astype(np.float64) for a in stack], axis=0).astype(stack[-1].dtype)
-    return mean, arrays, cfg, meta
+def averaged_actor(paths: list) -> tuple[ActorAverage, object, dict]:
+    """The files' deployed actors averaged as training averages them
+    (:class:`formation_np.training.averaging.ActorAverage`), and the last file's (config, meta)."""
+    avg = ActorAverage(start=0)
+    for path in paths:
+        arrays, cfg, meta = checkpoint.load(path)
+        avg.add(arrays[deployed_key(cfg)])        # ValueError if the shapes differ: not one run
+    return avg, cfg, meta
 
 
 def averaged_policy(paths: list):
     """The policy whose deployed actor is the mean of the files' deployed actors, and its config."""
-    mean, arrays, cfg, meta = averaged_actor(paths)
-    agent = learners.get(cfg.learner).from_meta(cfg, meta, np.random.default_rng(0))
-    agent.load_arrays({**arrays, "actors.params": mean, "actors.target": mean}, policy_only=True)
-    return agent.policy, cfg
+    avg, cfg, meta = averaged_actor(paths)
+    return avg.learner(learners.get(cfg.learner), cfg, meta).policy, cfg
 
 
 def write_policy(paths: list, dst) -> None:
     """A policy file of the averaged actor (as :func:`formation_np.training.checkpoint.export_policy`
     writes one: the actor alone, the last snapshot's config and sizes), for ``evaluate --checkpoint``."""
-    mean, _, cfg, meta = averaged_actor(paths)
-    checkpoint.save(dst, {"actors.params": mean.astype(np.float32)}, cfg,
-                    {k: meta[k] for k in ("n_agents", "obs_dim", "seed") if k in meta})
+    avg, cfg, meta = averaged_actor(paths)
+    checkpoint.save_policy(dst, avg.mean, cfg, meta)
 
 
 def main(argv=None) -> int:

@@ -69,8 +69,7 @@ class ActorAverage:
         """A policy-only learner of the spec's kind whose deployed actor is the average (for the
         evaluation, which only calls its ``policy``)."""
         agent = spec.from_meta(cfg, meta, np.random.default_rng(0))
-        agent.load_arrays({"actors.params": self.mean.astype(agent.arrays()["actors.params"].dtype)},
-                          policy_only=True)
+        agent.load_arrays({"actors.params": self.mean}, policy_only=True)   # (cast to the nets' dtype)
         return agent
 
     # ---- the resumable state (formation_np.training.resume) -----------------------------------

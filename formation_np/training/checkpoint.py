@@ -32,6 +32,7 @@ import numpy as np
 from formation_np import learners
 from formation_np.cli import check_memory, finite_or_none, write_atomic
 from formation_np.config import TrainConfig, config_from_json, config_to_json
+from formation_np.training.averaging import deployed_key
 
 #: 2: Adam's moments as the optimiser keeps them ("NET.adam.M", "NET.adam.V", exact); 1 (still
 #: read): Algorithm 1's "NET.adam.m", "NET.adam.v", and resume files with "exact.*" copies
@@ -280,8 +281,14 @@ def export_policy(src, dst) -> Path:
     """Write only the deployed actors of checkpoint ``src`` to ``dst`` (a small file to ship):
     the target actors if ``config.deploy_target_actor``, else the live ones."""
     arrays, config, meta = load(src)
-    key = "actors.target" if config.deploy_target_actor else "actors.params"
+    key = deployed_key(config)
     if key not in arrays:
         raise ValueError(f"checkpoint {src} has no array {key!r}")
-    keep = {"actors.params": arrays[key].astype(np.float32)}
+    return save_policy(dst, arrays[key], config, meta)
+
+
+def save_policy(dst, actor: np.ndarray, config: TrainConfig, meta: dict) -> Path:
+    """Write a policy file: the deployed actor (K, P) alone, as float32, with the config and the
+    sizes, evaluation and seed of ``meta`` (what :func:`export_policy` and an averaged actor ship)."""
+    keep = {"actors.params": np.asarray(actor).astype(np.float32)}
     return save(dst, keep, config, {k: meta[k] for k in ("n_agents", "obs_dim", "eval", "seed") if k in meta})
