@@ -151,6 +151,18 @@ class EnvConfig:
     shared learner's critic reads, formation_np.learners.parameter_sharing). Three sees every neighbour that can
     close in within one step in a formation of eight (measured: more costs update time, see
     ``figures/general.md``); with fewer than k others the empty slots are zeros, masked 0."""
+    crowd_sectors: int = 0
+    """"nearest" observation only: S > 0 adds the crowd map, two entries of S numbers each that
+    sum over *every* other robot within ``crowd_radius`` (not only the k nearest): "crowd",
+    how many robots stand in each of S bearing sectors around robot i (weighted by nearness),
+    and "crowd_closing", how fast they head at it (m/s). A fixed-feature mean embedding
+    (Huettenrauch, Sosic & Neumann 2019, "Deep RL for swarm systems"), summed instead of
+    averaged so that it counts: invariant to renumbering the robots, of a width that does not
+    depend on N (:func:`formation_np.world.observation.crowd_map`, the equations). 0: off (every
+    shipped policy)."""
+    crowd_radius: float = 3.0
+    """R of the crowd map, m: a robot at distance d < R counts with weight (1 - d / R)^2 (one
+    that cannot reach robot i within about 1.5 s at 1 m/s each weighs little)."""
     random_start_prob: float = 0.75
     """Fraction of resets that draw a random start instead of the scenario's (training)."""
     random_half_width: float = 2.5
@@ -202,6 +214,12 @@ class EnvConfig:
                              f"observation={self.observation!r}")
         if not self.own_state and self.observation != "nearest":
             raise ValueError(f"own_state=False is an option of the 'nearest' observation, got "
+                             f"observation={self.observation!r}")
+        if self.crowd_sectors and (self.crowd_sectors < 4 or self.crowd_sectors % 2):
+            raise ValueError(f"crowd_sectors must be 0 (off) or an even number >= 4 (the sector "
+                             f"bumps then sum to one), got {self.crowd_sectors!r}")
+        if self.crowd_sectors and self.observation != "nearest":
+            raise ValueError(f"crowd_sectors is an option of the 'nearest' observation, got "
                              f"observation={self.observation!r}")
         if int(self.k_nearest) != self.k_nearest or not 1 <= self.k_nearest <= 16:
             raise ValueError(f"k_nearest must be an integer in [1, 16], got {self.k_nearest!r}")
@@ -277,6 +295,8 @@ ENV_RANGES = {
     "random_start_prob": (0.0, 1.0), "close_pair_prob": (0.0, 1.0),
     "link_dropout": (0.0, 1.0),                 # (and < 1: checked above)
     "k_nearest": (1, 16),                       # neighbour slots of the "nearest" observation
+    "crowd_sectors": (0, 64),                   # bearing sectors of the crowd map (0: off)
+    "crowd_radius": (1e-2, 100.0),              # m
 }
 TRAIN_RANGES = {
     "actor_lr": (1e-9, 1.0), "critic_lr": (1e-9, 1.0), "approx_lr": (1e-9, 1.0),

@@ -46,9 +46,9 @@ def test_widen_input_refuses_what_does_not_fit():
         widen_input(net.params, (3, 4, 2), [0, 1, 2], 2)
 
 
-def _scene(n, rng, k, own_state):
+def _scene(n, rng, k, own_state, crowd=0):
     cfg = EnvConfig(observation="nearest", robot="unicycle", k_nearest=k, action="velocity",
-                    own_state=own_state, neighbour_velocity="absolute")
+                    own_state=own_state, neighbour_velocity="absolute", crowd_sectors=crowd)
     ang = 2 * np.pi * np.arange(n) / n
     ring = 1.5 * np.stack([np.cos(ang), np.sin(ang)], 1)
     sc = Scenario(initial_positions=2 * ring, offsets=ring)
@@ -69,15 +69,17 @@ def _outputs(ag, env, act):
 
 @pytest.mark.parametrize("n", [4, 9])            # 4: the wide slots padded; 9: all six filled
 @pytest.mark.parametrize("own_state", [True, False])
-def test_widened_shared_networks_compute_what_the_narrow_ones_did_on_a_real_world(n, own_state):
+@pytest.mark.parametrize("seen", [((3, 0), (6, 0)), ((3, 0), (3, 8)), ((3, 0), (6, 4)), ((3, 8), (6, 8))],
+                         ids=["k3-k6", "crowd", "k6-crowd", "k6-kept-crowd"])
+def test_widened_shared_networks_compute_what_the_narrow_ones_did_on_a_real_world(n, own_state, seen):
     rng = np.random.default_rng(n)
     B = 5
     p = rng.uniform(-3, 3, (B, n, 2))
     th = rng.uniform(-np.pi, np.pi, (B, n))
     act = rng.uniform(-1, 1, (B, n, 2))
     cfgs, envs, ags = [], [], []
-    for k in (3, 6):
-        env_cfg, sc = _scene(n, rng, k, own_state)
+    for k, crowd in seen:
+        env_cfg, sc = _scene(n, rng, k, own_state, crowd)
         cfg = TrainConfig(env=env_cfg, dtype="float64", hidden=(16, 16), learner="shared")
         env = FormationEnv(sc, env_cfg, B)
         env.set_state(np.arange(B), p, th)
@@ -91,7 +93,7 @@ def test_widened_shared_networks_compute_what_the_narrow_ones_did_on_a_real_worl
     before = _outputs(narrow, envs[0], act)
     after = _outputs(wide, envs[1], act)
     assert envs[1].obs_dim > envs[0].obs_dim
-    if n == 9:        # the wide world really does see three more robots
+    if n == 9 and seen[1][0] == 6:        # the wide world really does see three more robots
         assert envs[1].neighbour_mask.sum() == 2 * envs[0].neighbour_mask.sum()
     for a, b, name in zip(after, before, ("actor", "approximator", "critic")):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12, err_msg=name)
@@ -108,6 +110,11 @@ def test_widen_neighbours_refuses_a_narrowing_and_other_changes():
         widen_neighbours(arrays, cfg.replace(env={"k_nearest": 4}), cfg)
     with pytest.raises(ValueError, match="env.own_state"):
         widen_neighbours(arrays, cfg, cfg.replace(env={"k_nearest": 6, "own_state": True}))
+    with pytest.raises(ValueError, match="crowd map of 8 sectors can only be kept"):
+        widen_neighbours(arrays, cfg.replace(env={"crowd_sectors": 8}), cfg.replace(env={"crowd_sectors": 4}))
+    with pytest.raises(ValueError, match="env.crowd_radius"):
+        widen_neighbours(arrays, cfg.replace(env={"crowd_sectors": 8}),
+                         cfg.replace(env={"crowd_sectors": 8, "crowd_radius": 2.0}))
     with pytest.raises(ValueError, match="hidden"):
         widen_neighbours(arrays, cfg, cfg.replace(env={"k_nearest": 6}, hidden=(32, 32)))
 
@@ -127,6 +134,12 @@ def test_init_across_k_nearest_starts_from_the_widened_networks(tmp_path):
     res = train(wide, seed=5, progress=quiet, init=first)
     want = widen_neighbours(start, icfg, wide)
     got = res.agent.arrays()
+    for key in want:
+        if key.endswith((".params", ".target", ".M", ".V")):
+            np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    crowd = CFG.replace(total_transitions=300, env={"crowd_sectors": 8})     # a crowd map added
+    got = train(crowd, seed=5, progress=quiet, init=first).agent.arrays()
+    want = widen_neighbours(start, icfg, crowd)
     for key in want:
         if key.endswith((".params", ".target", ".M", ".V")):
             np.testing.assert_array_equal(got[key], want[key], err_msg=key)

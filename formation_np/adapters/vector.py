@@ -85,7 +85,7 @@ import numpy as np
 from formation_np.cli import GiB, memory_bound
 from formation_np.config import ENV_RANGES, PRESETS, ROBOTS, EnvConfig
 from formation_np.world.env import FormationEnv, nearest_distances
-from formation_np.world.observation import observation_width, pair_distances
+from formation_np.world.observation import config_width, pair_distances
 from formation_np.world.scenario import (MAX_COORD, MIN_START_SEPARATION, Scenario, load_scenario,
                                          paper_scenario)
 
@@ -266,6 +266,8 @@ def observation_bounds(world: FormationEnv):
     - the robot model's other entries as it declares them (``formation_np.world.robots.Entry.high``;
       the unicycle's "heading", cos and sin: +-1; an entry that declares none stays
       unbounded); "mask": [0, 1];
+    - the crowd map (``EnvConfig.crowd_sectors`` S): "crowd" [0, 4 (N - 1) / S], "crowd_closing"
+      +-4 (N - 1) / S times the "rel_vel" bound (every other robot at contact in one sector);
     - "ref_vel", the desired point's velocity: +-(|v_xy| + |omega| max_i |f_i|) of the
       scenario's reference velocity (vx, vy, omega) and offsets f_i (m/s);
     - positions ("error", "rel_pos", "pos"; m): the world has no walls, so a position is
@@ -293,6 +295,9 @@ def observation_bounds(world: FormationEnv):
              "rel_vel": S if cfg.neighbour_velocity == "absolute" else 2 * S,
              "ref_vel": float(np.hypot(v[0], v[1])) + abs(float(v[2])) * f,
              "rel_pos": 2 * P, "error": P + D, "pos": P + D}
+    if "crowd" in slices:       # each of the N - 1 others adds at most 4 / S (w <= 1) to a sector
+        most = 4.0 / cfg.crowd_sectors * (world.N - 1)
+        bound.update(crowd=most, crowd_closing=most * bound["rel_vel"])
     # the robot model's own entries declare their bounds (formation_np.world.robots.Entry.high; the
     # unicycle's heading: +-1); its velocity "vel" keeps the kinematic bound S above
     for entry in ROBOTS[cfg.robot].observation:
@@ -302,7 +307,7 @@ def observation_bounds(world: FormationEnv):
     low = np.full(O, np.nan, np.float32)
     for name, sl in slices.items():
         high[sl] = bound[name]                               # (a new entry without a bound: KeyError)
-        low[sl] = 0.0 if name == "mask" else -bound[name]
+        low[sl] = 0.0 if name in ("mask", "crowd") else -bound[name]
     return low, high
 
 
@@ -313,7 +318,7 @@ def step_memory(worlds: int, n_agents: int, config: EnvConfig) -> int:
     counts it), the observations handed out (float32) and ``infos["state"]``, the joint
     observation repeated for every robot: W N x N O float32, O(W N^2 O)."""
     W, N = int(worlds), int(n_agents)
-    O = observation_width(N, config.observation, config.robot, config.k_nearest, config.own_state)
+    O = config_width(N, config)
     return W * N * (6 * N + 6 * O) * 8 + W * N * O * 4 + W * N * N * O * 4
 
 

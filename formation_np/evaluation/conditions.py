@@ -174,7 +174,8 @@ class Condition:
             policy = with_noise(policy, scenario.n_agents, env_cfg.robot,
                                 self.noise_rng() if rng is None else rng, self.sense_noise,
                                 self.act_noise, observation=env_cfg.observation,
-                                k_nearest=env_cfg.k_nearest, own_state=env_cfg.own_state)
+                                k_nearest=env_cfg.k_nearest, own_state=env_cfg.own_state,
+                                crowd_sectors=env_cfg.crowd_sectors)
         return policy
 
 
@@ -230,13 +231,14 @@ def shift_starts(starts: np.ndarray, headings: np.ndarray, shift):
 
 def with_noise(policy, n_agents: int, robot: str, rng: np.random.Generator, sense: float = 0.0,
                act: float = 0.0, observation: str = "all", k_nearest: int = 3,
-               own_state: bool = True):
+               own_state: bool = True, crowd_sectors: int = 0):
     """Wrap a policy with Gaussian sensing noise of std ``sense`` (m) on every observed position
     (the error to the target and the relative positions; of the "nearest" observation only the
     slots that hold a robot: a padded slot stays zero, as :class:`formation_np.world.tasks.TaskWorld`
     trains it) and actuation noise of std ``act`` (in units of the action's full scale) on its
-    output, clipped to [-1, 1]."""
-    sl = observation_slices(n_agents, observation, robot, k_nearest, own_state)
+    output, clipped to [-1, 1]. (The crowd map of ``crowd_sectors`` is left as observed: it is
+    computed from the true positions, and no noise reaches it.)"""
+    sl = observation_slices(n_agents, observation, robot, k_nearest, own_state, crowd_sectors)
     names = [n for n in ("error", "rel_pos", "pos") if n in sl]
 
     def noisy(obs):

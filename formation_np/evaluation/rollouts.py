@@ -635,7 +635,8 @@ def main(argv=None) -> int:
         # the world the rollouts run in observes this many numbers a robot (a baseline: the
         # "all" observation, set below)
         width = observation_width(scenario.n_agents, env_cfg.observation if learned else "all",
-                                  args.robot, env_cfg.k_nearest, env_cfg.own_state if learned else True)
+                                  args.robot, env_cfg.k_nearest, env_cfg.own_state if learned else True,
+                                  env_cfg.crowd_sectors if learned else 0)
         check_rollout_budget(episodes, steps, scenario.n_agents,
                                  what="--episodes x --steps" + (" (x 6 families of --scenario hard)"
                                                                 if args.scenario == "hard" else ""),

@@ -57,7 +57,7 @@ from formation_np.ml.distributions import (clamp_log_std, gaussian_entropy,
                                            gaussian_log_prob_and_grads)
 from formation_np.ml.actor_critic import NETWORKS, ActorCritic
 from formation_np.ml.nn import MLP, mse, widen_input
-from formation_np.world.observation import observation_slices
+from formation_np.world.observation import config_width, observation_slices
 
 
 #: neighbour slots on which ``approx_error`` is measured each update
@@ -79,12 +79,18 @@ def network_sizes(obs_dim: int, act_dim: int, k: int, config: TrainConfig) -> di
 
 
 def neighbour_rows(k_old: int, k_new: int, act_dim: int, robot: str = "unicycle",
-                   own_state: bool = True) -> dict:
-    """Where every input of the networks for ``k_old`` neighbour slots sits in the networks for
-    ``k_new >= k_old``: name -> (rows (in_old,), in_new), for :func:`formation_np.ml.nn.widen_input`.
+                   own_state: bool = True, crowd_old: int = 0, crowd_new: int = 0) -> dict:
+    """Where every input of the networks for ``k_old`` neighbour slots (and a crowd map of
+    ``crowd_old`` sectors, 0: none) sits in the networks for ``k_new >= k_old`` (and
+    ``crowd_new``): name -> (rows (in_old,), in_new), for :func:`formation_np.ml.nn.widen_input`.
     The k slots are in the order of distance (nearest first) in the observation and the critic
-    alike, so old slot s is new slot s and the new slots are the farther neighbours."""
-    old, new = (observation_slices(2, "nearest", robot, k, own_state) for k in (k_old, k_new))
+    alike, so old slot s is new slot s and the new slots are the farther neighbours; a crowd map
+    can only be added (``crowd_old`` 0) or kept."""
+    if crowd_old not in (0, crowd_new):
+        raise ValueError(f"crowd_sectors: a checkpoint's crowd map of {crowd_old} sectors can only be "
+                         f"kept, got {crowd_new}")
+    old, new = (observation_slices(2, "nearest", robot, k, own_state, c)
+                for k, c in ((k_old, crowd_old), (k_new, crowd_new)))
     obs = np.concatenate([np.arange(s.stop - s.start) + new[name].start for name, s in old.items()])
     O_new = max(s.stop for s in new.values())
     slot = np.concatenate([obs, O_new + np.arange(act_dim)])          # [o_j, a_j] of one slot
@@ -101,7 +107,7 @@ def widen_neighbours(arrays: dict, old: TrainConfig, cfg: TrainConfig, act_dim: 
     wider policy and critic compute what the checkpoint's did: the farther neighbours are
     learned from there). The "network surgery" by which OpenAI Five (Berner et al. 2019) kept
     training through changes of its observation; here a second stage that sees more of a crowd
-    starts from a first stage that saw three."""
+    starts from a first stage that saw three (or none of the crowd map)."""
     k_old, k_new = old.env.k_nearest, cfg.env.k_nearest
     if k_new < k_old:
         raise ValueError(f"k_nearest: a checkpoint of {k_old} neighbour slots can only be widened, "
@@ -110,14 +116,16 @@ def widen_neighbours(arrays: dict, old: TrainConfig, cfg: TrainConfig, act_dim: 
         if getattr(old.env, field) != getattr(cfg.env, field):
             raise ValueError(f"env.{field}: the checkpoint has {getattr(old.env, field)!r}, this run "
                              f"{getattr(cfg.env, field)!r}; only k_nearest may differ")
+    if old.env.crowd_sectors and old.env.crowd_radius != cfg.env.crowd_radius:
+        raise ValueError(f"env.crowd_radius: the checkpoint's crowd map has {old.env.crowd_radius} m, this "
+                         f"run {cfg.env.crowd_radius} m")
     if tuple(old.hidden) != tuple(cfg.hidden):
         raise ValueError(f"hidden: the checkpoint has {tuple(old.hidden)}, this run {tuple(cfg.hidden)}")
-    O_old = max(s.stop for s in observation_slices(2, "nearest", old.env.robot, k_old,
-                                                   old.env.own_state).values())
+    O_old = config_width(2, old.env)
     sizes = network_sizes(O_old, act_dim, k_old, old)
     out = dict(arrays)
-    for name, (rows, n_in) in neighbour_rows(k_old, k_new, act_dim, cfg.env.robot,
-                                             cfg.env.own_state).items():
+    for name, (rows, n_in) in neighbour_rows(k_old, k_new, act_dim, cfg.env.robot, cfg.env.own_state,
+                                             old.env.crowd_sectors, cfg.env.crowd_sectors).items():
         for key in ("params", "target", "adam.M", "adam.V"):
             if f"{name}.{key}" in arrays:
                 out[f"{name}.{key}"] = widen_input(arrays[f"{name}.{key}"], sizes[name][0], rows, n_in)

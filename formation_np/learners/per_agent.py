@@ -24,7 +24,7 @@ from formation_np.training import checkpoint, resume_checks
 from formation_np import cli
 from formation_np.config import TrainConfig, preset
 from formation_np.world.env import FormationEnv
-from formation_np.world.observation import observation_slices, observation_width
+from formation_np.world.observation import config_width, observation_slices
 from formation_np.evaluation.conditions import Condition
 # the strict criterion of the paper's start lives beside the success tolerances; importable from here as before
 from formation_np.evaluation.rollouts import (EVAL_SECONDS, STRICT_PAIR, STRICT_TOL,  # noqa: F401
@@ -134,8 +134,7 @@ def reference_memory(n_agents: int) -> int:
     minibatch, a 20,000-row replay) and the random data it is filled with (obs and next_obs,
     float64, at once)."""
     cfg = preset("horizon").replace(processes=1, batch_size=256, buffer_size=20_000)
-    O = observation_width(n_agents, cfg.env.observation, cfg.env.robot, cfg.env.k_nearest,
-                          cfg.env.own_state)
+    O = config_width(n_agents, cfg.env)
     return estimate_memory(cfg, n_agents, O) + 2 * 20_000 * n_agents * O * 8
 
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from formation_np import cli
 from formation_np.config import TaskConfig, TrainConfig, preset
-from formation_np.world.observation import observation_slices, observation_width
+from formation_np.world.observation import config_width
 from formation_np.evaluation.conditions import Condition
 from formation_np.evaluation.rollouts import (EVAL_SECONDS, check_rollout_budget, random_starts,
                                               run_condition, strict)
@@ -140,8 +140,7 @@ def evaluation(cfg: TrainConfig, scenario=None) -> Evaluation:
 # ---- bounds ---------------------------------------------------------------------------------------
 def _widths(cfg: TrainConfig) -> tuple[int, int, int]:
     """(O, A, k) of the shared learner's world, without building it."""
-    sl = observation_slices(cfg.tasks.n_max, "nearest", cfg.env.robot, cfg.env.k_nearest)
-    return max(s.stop for s in sl.values()), 2, cfg.env.k_nearest
+    return config_width(cfg.tasks.n_max, cfg.env), 2, cfg.env.k_nearest
 
 
 def estimate_memory(cfg: TrainConfig) -> int:
@@ -180,8 +179,7 @@ def reference_memory(n_agents: int) -> int:
     neighbourhoods (float32, as stored), its minibatch of 256 N robots with their k neighbours,
     and the 64 worlds' steps."""
     cfg = preset("general")
-    O = observation_width(n_agents, cfg.env.observation, cfg.env.robot, cfg.env.k_nearest,
-                          cfg.env.own_state)
+    O = config_width(n_agents, cfg.env)
     k, A = cfg.env.k_nearest, 2
     row = (2 * O + A + 2 + k * (2 * O + A + 2)) * 4                       # float32, as stored
     batch = 6 * 256 * n_agents * (k + 1) * (O + A + sum(cfg.hidden)) * 4

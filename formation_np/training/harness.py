@@ -185,17 +185,19 @@ def train(cfg: TrainConfig, scenario: Scenario | None = None, seed: int = 0, out
 
 def _init_arrays(path, cfg: TrainConfig, spec) -> dict:
     """The learner's arrays in the training checkpoint ``path``, checked against ``cfg`` (and
-    widened by the learner's ``widen_init`` when ``cfg`` sees more neighbours)."""
+    widened by the learner's ``widen_init`` when ``cfg`` sees more neighbours or a crowd map)."""
     arrays, icfg, _ = checkpoint.load(path)
     if icfg.learner != cfg.learner:
         raise ValueError(f"init: {path} holds a {icfg.learner!r} learner, this run trains {cfg.learner!r}")
     if not any(k.startswith("critics.") for k in arrays):
         raise ValueError(f"init: {path} holds only a policy (a shipped or exported file); give a "
                          "training checkpoint (a run's best.npz or final.npz)")
-    if icfg.env.k_nearest != cfg.env.k_nearest and cfg.env.observation == "nearest":
+    seen = lambda c: (c.env.k_nearest, c.env.crowd_sectors)       # noqa: E731
+    if seen(icfg) != seen(cfg) and cfg.env.observation == "nearest":
         if spec.widen_init is None:
-            raise ValueError(f"init: {path} sees {icfg.env.k_nearest} neighbours, this run "
-                             f"{cfg.env.k_nearest}; the {cfg.learner!r} learner cannot widen its networks")
+            raise ValueError(f"init: {path} sees {icfg.env.k_nearest} neighbours and "
+                             f"{icfg.env.crowd_sectors} crowd sectors, this run {cfg.env.k_nearest} and "
+                             f"{cfg.env.crowd_sectors}; the {cfg.learner!r} learner cannot widen its networks")
         try:
             arrays = spec.widen_init(arrays, icfg, cfg)
         except ValueError as e:

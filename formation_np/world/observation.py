@@ -94,7 +94,7 @@ def observation_name(name: str) -> str:
 
 
 def observation_slices(n_agents: int, observation: str = "all", robot: str = "unicycle",
-                       k_nearest: int = 3, own_state: bool = True) -> dict:
+                       k_nearest: int = 3, own_state: bool = True, crowd_sectors: int = 0) -> dict:
     """Name -> slice of one robot's observation (the tables in the module docstring).
 
     Names: "q", "error", and for "all" "rel_pos", "rel_vel"; for "paper" "pos";
@@ -102,7 +102,9 @@ def observation_slices(n_agents: int, observation: str = "all", robot: str = "un
     then the robot model's own entries (``ROBOTS[robot].observation``; the unicycle's "vel",
     own actual velocity, and "heading", cos and sin).
     ``own_state=False`` ("nearest" only, ``EnvConfig.own_state``) leaves out the robot's own
-    motion: "q" and the robot model's entries."""
+    motion: "q" and the robot model's entries. ``crowd_sectors`` S > 0 ("nearest" only,
+    ``EnvConfig.crowd_sectors``) adds "crowd" and "crowd_closing" (S each, :func:`crowd_map`)
+    after the mask."""
     k = 2 * (n_agents - 1)
     observation = observation_name(observation)
     if observation == "all":
@@ -110,9 +112,13 @@ def observation_slices(n_agents: int, observation: str = "all", robot: str = "un
     elif observation == "nearest":
         names = [("q", 2), ("error", 2), ("ref_vel", 2), ("rel_pos", 2 * k_nearest),
                  ("rel_vel", 2 * k_nearest), ("mask", k_nearest)]
+        if crowd_sectors:
+            names += [("crowd", crowd_sectors), ("crowd_closing", crowd_sectors)]
     else:
         names = [("pos", 2), ("q", 2), ("error", 2)]
     own = [(e.name, e.width) for e in ROBOTS[robot].observation]  # formation_np.world.robots
+    if crowd_sectors and observation != "nearest":
+        raise ValueError(f"crowd_sectors is an option of the 'nearest' observation, got {observation!r}")
     if not own_state:
         if observation != "nearest":
             raise ValueError(f"own_state=False is an option of the 'nearest' observation, got {observation!r}")
@@ -128,11 +134,17 @@ def observation_slices(n_agents: int, observation: str = "all", robot: str = "un
 
 
 def observation_width(n_agents: int, observation: str = "all", robot: str = "unicycle",
-                      k_nearest: int = 3, own_state: bool = True) -> int:
+                      k_nearest: int = 3, own_state: bool = True, crowd_sectors: int = 0) -> int:
     """O, the length of one robot's observation (:func:`observation_slices`), without building
     a world (whose "all" observation map alone is O(N^2) numbers)."""
     return max(s.stop for s in observation_slices(n_agents, observation, robot, k_nearest,
-                                                  own_state).values())
+                                                  own_state, crowd_sectors).values())
+
+
+def config_width(n_agents: int, config) -> int:
+    """:func:`observation_width` of the world an :class:`formation_np.config.EnvConfig` describes."""
+    return observation_width(n_agents, config.observation, config.robot, config.k_nearest,
+                             config.own_state, config.crowd_sectors)
 
 
 def pair_distances(p: np.ndarray) -> np.ndarray:
@@ -195,7 +207,7 @@ class Observation:
     def __init__(self, n_agents: int, config):
         self.config = config
         self.slices = observation_slices(n_agents, config.observation, config.robot,
-                                         config.k_nearest, config.own_state)
+                                         config.k_nearest, config.own_state, config.crowd_sectors)
         self.width = max(s.stop for s in self.slices.values())
         self.entries = [e for e in ROBOTS[config.robot].observation if e.name in self.slices]
         self.terms = (observation_terms(n_agents, config.observation)
@@ -247,8 +259,9 @@ class Observation:
         m = min(k, N - 1)                                                  # slots that hold a robot
         p, vel = world.p[idx], world.vel[idx]
         B = len(p)
+        dist = pair_distances(p)
         # the m nearest others, nearest first (a stable sort: ties keep index order)
-        nbr = np.argsort(pair_distances(p), axis=-1, kind="stable")[..., :m]   # (B, N, m)
+        nbr = np.argsort(dist, axis=-1, kind="stable")[..., :m]          # (B, N, m)
         rows = np.arange(B)[:, None, None]
         rel_p = p[rows, nbr] - p[:, :, None]                              # (B, N, m, 2) world frame
         rel_v = vel[rows, nbr] - vel[:, :, None] if cfg.neighbour_velocity == "relative" else vel[rows, nbr]
@@ -263,10 +276,52 @@ class Observation:
         obs[..., sl["rel_pos"].start:sl["rel_pos"].start + 2 * m] = rotate(rel_p, None, back).reshape(B, N, 2 * m)
         obs[..., sl["rel_vel"].start:sl["rel_vel"].start + 2 * m] = rotate(rel_v, None, back).reshape(B, N, 2 * m)
         obs[..., sl["mask"].start:sl["mask"].start + m] = 1.0
+        if "crowd" in sl:
+            obs[..., sl["crowd"]], obs[..., sl["crowd_closing"]] = crowd_map(
+                p, vel, dist, cs, cfg.crowd_sectors, cfg.crowd_radius,
+                relative=cfg.neighbour_velocity == "relative")
         world.neighbours[idx] = 0
         world.neighbours[idx, :, :m] = nbr
         world.neighbour_mask[idx] = obs[..., sl["mask"]]
         return obs
+
+
+def crowd_map(p: np.ndarray, vel: np.ndarray, dist: np.ndarray, frame, sectors: int,
+              radius: float, relative: bool = False):
+    """The crowd map of every robot (``EnvConfig.crowd_sectors``): where the others within
+    ``radius`` R stand and how fast they close in, in S = ``sectors`` bearing sectors.
+
+    For robot i and every other robot j at distance d_ij < R, with u_ij the unit vector from i
+    to j turned into the frame of robot i's estimate (angle theta_ci) and the sector
+    directions e_s = (cos 2 pi s / S, sin 2 pi s / S):
+
+        w_ij = (1 - d_ij / R)^2                      nearness, 1 at contact, 0 at R
+        g_s(u) = (4 / S) max(0, u . e_s)^2           sector bump; sum_s g_s(u) = 1 for even S >= 4
+        crowd_is = sum_j w_ij g_s(u_ij)              (1: robots, weighted)
+        closing_is = sum_j w_ij g_s(u_ij) (-u_ij . v_j)   (m/s; v_j - v_i if ``relative``)
+
+    A sum over every robot in the disc, so the map does not depend on how the robots are
+    numbered, only on where they are: the fixed-feature mean embedding of Huettenrauch, Sosic &
+    Neumann (2019, "Deep RL for swarm systems", their RBF and histogram embeddings), summed
+    rather than averaged so that five robots in a sector read denser than one.
+
+    p, vel : (B, N, 2) m, m/s (world frame); dist : (B, N, N) m, +inf on the diagonal
+    (:func:`pair_distances`); frame : (cos, sin) of theta_ci, (B, N) each.
+    Returns crowd (B, N, S) and closing (B, N, S)."""
+    S = int(sectors)
+    near = dist < radius                                                  # (B, N, N); the diagonal is inf
+    w = np.where(near, (1.0 - np.minimum(dist, radius) / radius) ** 2, 0.0)
+    rel = p[:, None, :, :] - p[:, :, None, :]                             # (B, N, N, 2): p_j - p_i
+    # unit vectors where counted; two robots on one point have no bearing (u = 0: not in the map)
+    u = rel / np.where(near & (dist > 0), dist, np.inf)[..., None]
+    c, s = frame[0][..., None], frame[1][..., None]                       # (B, N, 1): rotate by -theta_ci
+    ux, uy = c * u[..., 0] + s * u[..., 1], c * u[..., 1] - s * u[..., 0]
+    angles = 2.0 * np.pi * np.arange(S) / S
+    dot = ux[..., None] * np.cos(angles) + uy[..., None] * np.sin(angles)  # (B, N, N, S): u . e_s
+    g = (4.0 / S) * np.maximum(dot, 0.0) ** 2 * w[..., None]
+    v = vel[:, None, :, :] - (vel[:, :, None, :] if relative else 0.0)    # (B, N, N, 2): v_j (- v_i)
+    closing = -(u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1])           # the frame-free dot product
+    return g.sum(2), np.einsum("bijs,bij->bis", g, closing)
 
 
 def desired_velocity(world, idx) -> np.ndarray:

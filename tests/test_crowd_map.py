@@ -1,0 +1,141 @@
+"""The crowd map (``EnvConfig.crowd_sectors``, ``observation.crowd_map``): its defining equations
+written out robot by robot, its invariants (renumbering the robots permutes its rows and
+nothing else; turning the world and the frames together leaves it; the sectors of a robot sum
+to its neighbours' weights), its place in the observation and the adapters' bounds, and
+its refusals."""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formation_np.adapters.vector import observation_bounds
+from formation_np.config import EnvConfig, preset
+from formation_np.world.env import FormationEnv
+from formation_np.world.observation import crowd_map, pair_distances, config_width
+from formation_np.world.scenario import Scenario
+
+
+def plain_crowd_map(p, vel, frame, S, R, relative):
+    """The docstring's sums, one robot pair and one sector at a time."""
+    B, N, _ = p.shape
+    crowd, closing = np.zeros((B, N, S)), np.zeros((B, N, S))
+    for b in range(B):
+        for i in range(N):
+            c, s = frame[0][b, i], frame[1][b, i]
+            for j in range(N):
+                d = np.hypot(*(p[b, j] - p[b, i]))
+                if j == i or not 0 < d < R:
+                    continue
+                u = (p[b, j] - p[b, i]) / d
+                u_i = np.array([c * u[0] + s * u[1], c * u[1] - s * u[0]])     # R(-theta_ci) u
+                v = vel[b, j] - (vel[b, i] if relative else 0.0)
+                w = (1 - d / R) ** 2
+                for k in range(S):
+                    e = np.array([np.cos(2 * np.pi * k / S), np.sin(2 * np.pi * k / S)])
+                    g = 4.0 / S * max(0.0, u_i @ e) ** 2
+                    crowd[b, i, k] += w * g
+                    closing[b, i, k] += w * g * -(u @ v)
+    return crowd, closing
+
+
+def _draw(seed, B, N):
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-3, 3, (B, N, 2))
+    vel = rng.uniform(-1, 1, (B, N, 2))
+    th = rng.uniform(-np.pi, np.pi, (B, N))
+    return p, vel, (np.cos(th), np.sin(th))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 16), B=st.integers(1, 3), N=st.integers(2, 9),
+       S=st.sampled_from([4, 6, 8, 12]), R=st.floats(0.5, 6.0), relative=st.booleans())
+def test_the_crowd_map_is_its_defining_sums(seed, B, N, S, R, relative):
+    p, vel, frame = _draw(seed, B, N)
+    got = crowd_map(p, vel, pair_distances(p), frame, S, R, relative)
+    want = plain_crowd_map(p, vel, frame, S, R, relative)
+    for g, w, name in zip(got, want, ("crowd", "closing")):
+        np.testing.assert_allclose(g, w, rtol=1e-10, atol=1e-12, err_msg=name)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 16), N=st.integers(2, 12), S=st.sampled_from([4, 8, 16]),
+       turn=st.floats(-np.pi, np.pi))
+def test_renumbering_permutes_the_rows_and_turning_everything_changes_nothing(seed, N, S, turn):
+    p, vel, (c, s) = _draw(seed, 2, N)
+    base = crowd_map(p, vel, pair_distances(p), (c, s), S, 3.0)
+    perm = np.random.default_rng(seed + 1).permutation(N)
+    renumbered = crowd_map(p[:, perm], vel[:, perm], pair_distances(p[:, perm]), (c[:, perm], s[:, perm]), S, 3.0)
+    for a, b in zip(renumbered, base):
+        np.testing.assert_allclose(a, b[:, perm], rtol=1e-12, atol=1e-12)
+    # the world and every robot's frame turned by one angle: the map, seen from each robot, is the same
+    R = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    th = np.arctan2(s, c) + turn
+    turned = crowd_map(p @ R.T, vel @ R.T, pair_distances(p @ R.T), (np.cos(th), np.sin(th)), S, 3.0)
+    for a, b in zip(turned, base):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    # a robot's sectors sum to the nearness weights of the others within the radius
+    d = pair_distances(p)
+    w = np.where(d < 3.0, (1 - np.minimum(d, 3.0) / 3.0) ** 2, 0.0).sum(-1)
+    np.testing.assert_allclose(base[0].sum(-1), w, rtol=1e-12, atol=1e-12)
+
+
+def test_a_robot_ahead_and_closing_fills_the_sector_ahead():
+    # robot 1 one metre ahead of robot 0 (frame angle 0), driving at it at 0.5 m/s
+    p = np.array([[[0.0, 0.0], [1.0, 0.0]]])
+    vel = np.array([[[0.0, 0.0], [-0.5, 0.0]]])
+    frame = (np.ones((1, 2)), np.zeros((1, 2)))
+    crowd, closing = crowd_map(p, vel, pair_distances(p), frame, 8, 2.0)
+    assert crowd[0, 0, 0] == pytest.approx(0.25 * 0.5)        # (1 - 1/2)^2 g_0 = 0.25 * 4/8
+    assert crowd[0, 0, 1:].sum() == pytest.approx(0.25 - 0.125)
+    assert closing[0, 0, 0] == pytest.approx(0.125 * 0.5)     # closing at 0.5 m/s
+    assert crowd[0, 1, 4] == pytest.approx(0.125)             # robot 0 behind robot 1 ...
+    assert closing[0, 1, 4] == pytest.approx(0.0)             # ... standing still
+
+
+def test_two_robots_on_one_point_give_no_nan():
+    p = np.zeros((1, 3, 2))
+    p[0, 2] = [0.5, 0.0]
+    crowd, closing = crowd_map(p, np.ones((1, 3, 2)), pair_distances(p), (np.ones((1, 3)), np.zeros((1, 3))), 4, 3.0)
+    assert np.isfinite(crowd).all() and np.isfinite(closing).all()
+
+
+def test_the_crowd_map_in_the_observation_and_the_adapters_bounds():
+    cfg = preset("general").env.replace(crowd_sectors=8)
+    ang = 2 * np.pi * np.arange(12) / 12
+    ring = 1.2 * np.stack([np.cos(ang), np.sin(ang)], 1)
+    sc = Scenario(initial_positions=2 * ring, offsets=ring)
+    rng = np.random.default_rng(3)
+    p, th = 2 * ring + rng.uniform(-0.3, 0.3, (2, 12, 2)), rng.uniform(-np.pi, np.pi, (2, 12))
+    actions = rng.uniform(-1, 1, (2, 12, 2))
+
+    def world(c):
+        env = FormationEnv(sc, c, 2)
+        env.set_state(np.arange(2), p, th)
+        env.step(actions)                                # moving: the closing map is not zero
+        return env
+    env = world(cfg)
+    obs = env.observe()
+    sl = env.obs_slices()
+    assert obs.shape[-1] == config_width(12, cfg) == config_width(12, cfg.replace(crowd_sectors=0)) + 16
+    assert sl["crowd"].start == sl["mask"].stop and sl["crowd_closing"].start == sl["crowd"].stop
+    c, s = env.frame(slice(None))
+    want = crowd_map(env.p, env.vel, pair_distances(env.p), (c, s), 8, cfg.crowd_radius, relative=False)
+    np.testing.assert_array_equal(obs[..., sl["crowd"]], want[0])
+    np.testing.assert_array_equal(obs[..., sl["crowd_closing"]], want[1])
+    assert obs[..., sl["crowd"]].sum() > 0 and np.abs(obs[..., sl["crowd_closing"]]).sum() > 0
+    low, high = observation_bounds(env)
+    assert np.isfinite(low).all() and np.isfinite(high).all()
+    assert (obs >= low).all() and (obs <= high).all()
+    # without it the observation is what it was, the same numbers in the same places
+    plain = world(cfg.replace(crowd_sectors=0)).observe()
+    np.testing.assert_array_equal(np.delete(obs, np.r_[sl["crowd"], sl["crowd_closing"]], -1), plain)
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"crowd_sectors": 5}, "even number >= 4"), ({"crowd_sectors": 2}, "even number >= 4"),
+    ({"crowd_sectors": 8, "observation": "all"}, "option of the 'nearest' observation"),
+    ({"crowd_sectors": 8, "observation": "nearest", "crowd_radius": 0.0}, "crowd_radius"),
+    ({"crowd_sectors": 1.5}, "crowd_sectors must be an integer")])
+def test_bad_crowd_settings_are_refused(changes, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        EnvConfig(**{"observation": "nearest", **changes})
