@@ -151,6 +151,13 @@ class EnvConfig:
     shared learner's critic reads, formation_np.learners.parameter_sharing). Three sees every neighbour that can
     close in within one step in a formation of eight (measured: more costs update time, see
     ``figures/general.md``); with fewer than k others the empty slots are zeros, masked 0."""
+    error_clip: float = 0.0
+    """"nearest" observation only: if > 0, the error to the own desired position p^d_i - p_i is
+    observed with its length capped at this many m (its direction kept): a target 10 m away
+    reads as one ``error_clip`` away in the same direction. Training starts lie in a box of a
+    few metres, so a large formation's far targets are inputs no training step held; measured,
+    the shipped `swarm` policy with the error capped at 3 m solved 75 % of random starts of a
+    64-robot circle instead of 0 % (figures/general.md). 0: off (the exact error)."""
     crowd_sectors: int = 0
     """"nearest" observation only: S > 0 adds the crowd map, two entries of S numbers each that
     sum over *every* other robot within ``crowd_radius`` (not only the k nearest): "crowd",
@@ -218,6 +225,9 @@ class EnvConfig:
         if self.crowd_sectors and (self.crowd_sectors < 4 or self.crowd_sectors % 2):
             raise ValueError(f"crowd_sectors must be 0 (off) or an even number >= 4 (the sector "
                              f"bumps then sum to one), got {self.crowd_sectors!r}")
+        if self.error_clip and self.observation != "nearest":
+            raise ValueError(f"error_clip is an option of the 'nearest' observation, got "
+                             f"observation={self.observation!r}")
         if self.crowd_sectors and self.observation != "nearest":
             raise ValueError(f"crowd_sectors is an option of the 'nearest' observation, got "
                              f"observation={self.observation!r}")
@@ -295,6 +305,7 @@ ENV_RANGES = {
     "random_start_prob": (0.0, 1.0), "close_pair_prob": (0.0, 1.0),
     "link_dropout": (0.0, 1.0),                 # (and < 1: checked above)
     "k_nearest": (1, 16),                       # neighbour slots of the "nearest" observation
+    "error_clip": (0.0, 1e4),                   # m (0: off)
     "crowd_sectors": (0, 64),                   # bearing sectors of the crowd map (0: off)
     "crowd_radius": (1e-2, 100.0),              # m
 }

@@ -75,9 +75,13 @@ def test_the_ends_of_each_range_are_accepted(cls, table):
             if v == float("inf"):
                 continue
             # lr_end is read (and accepted below 1) by the shared learner only; prior_gain is a
-            # prior of the velocity action only
+            # prior of the velocity action only; the crowd map and the error cap are options of
+            # the "nearest" observation, the map of an even number of sectors >= 4
             base = (PRESETS["general"] if name == "lr_end" else
-                    cls(action="velocity") if name == "prior_gain" else cls())
+                    cls(action="velocity") if name == "prior_gain" else
+                    cls(observation="nearest") if name in ("error_clip", "crowd_radius", "crowd_sectors") else cls())
+            if name == "crowd_sectors":
+                v = max(v, 4)
             base.replace(**{name: int(v) if kind in ("int", int) else float(v)})
 
 

@@ -139,3 +139,32 @@ def test_the_crowd_map_in_the_observation_and_the_adapters_bounds():
 def test_bad_crowd_settings_are_refused(changes, match):
     with pytest.raises((ValueError, TypeError), match=match):
         EnvConfig(**{"observation": "nearest", **changes})
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 16), most=st.floats(0.1, 5.0))
+def test_the_observed_error_is_capped_in_length_and_keeps_its_direction(seed, most):
+    base = preset("general").env
+    ang = 2 * np.pi * np.arange(6) / 6
+    ring = 1.2 * np.stack([np.cos(ang), np.sin(ang)], 1)
+    sc = Scenario(initial_positions=2 * ring, offsets=ring)
+    rng = np.random.default_rng(seed)
+    p, th = rng.uniform(-8, 8, (3, 6, 2)), rng.uniform(-np.pi, np.pi, (3, 6))
+    obs = []
+    for cfg in (base, base.replace(error_clip=most)):
+        env = FormationEnv(sc, cfg, 3)
+        env.set_state(np.arange(3), p, th)
+        obs.append(env.observe())
+    sl = env.obs_slices()["error"]
+    exact, capped = obs[0][..., sl], obs[1][..., sl]
+    n = np.linalg.norm(exact, axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(capped, axis=-1), np.minimum(n, most), rtol=1e-12)
+    np.testing.assert_allclose(capped * n[..., None], exact * np.linalg.norm(capped, axis=-1)[..., None],
+                               rtol=1e-10, atol=1e-12)                         # the same direction
+    np.testing.assert_array_equal(np.delete(obs[1], np.r_[sl], -1), np.delete(obs[0], np.r_[sl], -1))
+    low, high = observation_bounds(env)
+    assert (obs[1] >= low).all() and (obs[1] <= high).all() and high[sl].max() == np.float32(most)
+    with pytest.raises(ValueError, match="error_clip is an option of the 'nearest'"):
+        EnvConfig(error_clip=3.0)
+    with pytest.raises(ValueError, match="error_clip"):
+        EnvConfig(observation="nearest", error_clip=-1.0)

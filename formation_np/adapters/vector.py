@@ -280,8 +280,8 @@ def observation_bounds(world: FormationEnv):
       combinations and move with the reference, so a desired point p^d = c + R f has
       |p^d| <= D = sqrt(2) P0 + |v_xy| T dt + max|f|. The observation turns these vectors
       into the robot's frame, so each component is bounded by the vector's length: "rel_pos"
-      +-2 P, "error" (p^d - p) and "pos" (p - c) +-(P + D). These bounds are loose
-      (kilometres): they say what cannot happen, not where a robot usually is (metres)."""
+      +-2 P, "error" (p^d - p) and "pos" (p - c) +-(P + D) ("error" +-``error_clip`` if set).
+      These bounds are loose (kilometres): they say what cannot happen, not where a robot usually is (metres)."""
     cfg, sc = world.config, world.scenario
     slices = world.obs_slices()
     S = robot_speed(cfg, sc.v_max)
@@ -295,6 +295,8 @@ def observation_bounds(world: FormationEnv):
              "rel_vel": S if cfg.neighbour_velocity == "absolute" else 2 * S,
              "ref_vel": float(np.hypot(v[0], v[1])) + abs(float(v[2])) * f,
              "rel_pos": 2 * P, "error": P + D, "pos": P + D}
+    if cfg.error_clip:          # the observed error's length is capped
+        bound["error"] = cfg.error_clip
     if "crowd" in slices:       # each of the N - 1 others adds at most 4 / S (w <= 1) to a sector
         most = 4.0 / cfg.crowd_sectors * (world.N - 1)
         bound.update(crowd=most, crowd_closing=most * bound["rel_vel"])

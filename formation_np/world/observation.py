@@ -32,7 +32,8 @@ which the mask then hides from the critic). In the frame of robot i's reference 
 slice                      units      meaning (and why it is there)
 =========================  =========  ======================================================
 0:2                        m/s        q_i: the own velocity state (the set-point it moves at)
-2:4                        m          p^d_i - p_i: where to go
+2:4                        m          p^d_i - p_i: where to go (its length capped
+                                      at ``EnvConfig.error_clip`` if set)
 4:6                        m/s        v^d_i: the desired point's velocity, from the task's
                                       reference velocity (vx, vy, omega) and f_i, turned
                                       into the frame of the robot's estimate: the
@@ -43,6 +44,9 @@ slice                      units      meaning (and why it is there)
                                       the set-points q): who is closing in
 6+4k : 6+5k                1          b_l = 1 if slot l holds a robot, 0 if padded (N - 1 < k): a
                                       zero relative position must not read as "on top of me"
+(crowd map) S, S           1, m/s     ``EnvConfig.crowd_sectors`` S > 0: every robot within a
+                                      radius, by bearing sector, and how fast they close
+                                      in (:func:`crowd_map`)
 (robot model) the rest     see below  the robot model's own entries (unicycle: v_i, heading)
 =========================  =========  ======================================================
 
@@ -271,7 +275,7 @@ class Observation:
         obs = np.zeros((B, N, self.width))
         if "q" in sl:
             obs[..., sl["q"]] = rotate(world.q[idx], None, (cs[0], -cs[1]))
-        obs[..., sl["error"]] = rotate(world.p_des[idx] - p, None, (cs[0], -cs[1]))
+        obs[..., sl["error"]] = capped(rotate(world.p_des[idx] - p, None, (cs[0], -cs[1])), cfg.error_clip)
         obs[..., sl["ref_vel"]] = desired_velocity(world, idx)
         obs[..., sl["rel_pos"].start:sl["rel_pos"].start + 2 * m] = rotate(rel_p, None, back).reshape(B, N, 2 * m)
         obs[..., sl["rel_vel"].start:sl["rel_vel"].start + 2 * m] = rotate(rel_v, None, back).reshape(B, N, 2 * m)
@@ -284,6 +288,15 @@ class Observation:
         world.neighbours[idx, :, :m] = nbr
         world.neighbour_mask[idx] = obs[..., sl["mask"]]
         return obs
+
+
+def capped(e: np.ndarray, most: float) -> np.ndarray:
+    """The vectors e (..., 2) with their lengths capped at ``most`` (m; 0: e unchanged), their
+    directions kept (``EnvConfig.error_clip``)."""
+    if not most:
+        return e
+    n = np.sqrt(e[..., 0] ** 2 + e[..., 1] ** 2)[..., None]
+    return e * (most / np.maximum(n, most))
 
 
 def crowd_map(p: np.ndarray, vel: np.ndarray, dist: np.ndarray, frame, sectors: int,
