@@ -37,11 +37,13 @@ def shape(name):
     return paper_scenario() if name == "square" else load_scenario(SCEN / f"{name}.json")
 
 
-def controllers(general_path):
+def controllers(general_path, error_clip=None):
     """{name: (policy, EnvConfig)}: the learned ones in their checkpoints' worlds, ORCA by name
     in the horizon world as it drives it (the acceleration action, the "all" observation;
     with a moving reference, its feed-forward: formation_np.evaluation.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
+    if error_clip is not None:              # the target seen at most this far (m)
+        cfg = cfg.replace(env={"error_clip": error_clip})
     hp, hcfg, _ = load_policy(shipped_checkpoint("horizon"))
     return {"general": (pol, cfg.env), "horizon": (hp, hcfg.env), "orca": ("orca", baseline_world(hcfg.env))}
 
@@ -70,6 +72,9 @@ def main(argv=None) -> int:
                     help="the general policy: a shared-learner checkpoint (default: the shipped one)")
     ap.add_argument("--episodes", type=cli.positive_int, default=100, help="random starts a condition")
     ap.add_argument("--json", type=cli.nonempty, default=None, help="also write the rows to this JSON file")
+    ap.add_argument("--error-clip", type=cli.finite_float, default=None, metavar="M",
+                    help="the learned policy sees its target at most M m away (EnvConfig.error_clip; "
+                         "default: the checkpoint's; 0: the exact error)")
     args = ap.parse_args(argv)
     # everything that can be refused is refused before the first rollout
     out = None if args.json is None else cli.output_file(args.json, "--json")
@@ -81,7 +86,7 @@ def main(argv=None) -> int:
         raise ValueError(f"--checkpoint {path} holds a per-agent policy (learner {learner!r}, for "
                          "one N); this script compares one policy for every formation: give a "
                          "shared-learner checkpoint (train --preset general)")
-    ctrl = controllers(path)
+    ctrl = controllers(path, args.error_clip)
     k, rows = args.episodes, []
     env0 = ctrl["horizon"][1]
     # memory and work: the largest batch is k starts of the largest formation, at the smallest dt

@@ -104,11 +104,13 @@ def write_files(folder: Path = SWARM) -> list:
     return paths
 
 
-def controllers(general_path):
+def controllers(general_path, error_clip=None):
     """{name: (policy, EnvConfig)}: the learned policy in its checkpoint's world, ORCA by name in
     that world as it drives it (the acceleration action, the "all" observation; with a
     moving reference, its feed-forward: formation_np.evaluation.conditions.Condition.policy)."""
     pol, cfg, _ = load_policy(general_path)
+    if error_clip is not None:              # the target seen at most this far (m)
+        cfg = cfg.replace(env={"error_clip": error_clip})
     return {"general": (pol, cfg.env), "orca": ("orca", baseline_world(cfg.env))}
 
 
@@ -120,7 +122,6 @@ def measure(ctrl, sc, starts, headings) -> dict:
     return out
 
 
-@cli.one_line_errors("python benchmarks/swarm_targets.py")
 def symmetry(ctrl, names=("abreast24", "grid_reversed16", "circle_swap12"), jitters=(0.01, 0.05),
              draws: int = 5) -> list:
     """ORCA from each file's exact start and from ``draws`` starts jittered by Gaussian noise of
@@ -145,6 +146,7 @@ def symmetry(ctrl, names=("abreast24", "grid_reversed16", "circle_swap12"), jitt
     return rows
 
 
+@cli.one_line_errors("python benchmarks/swarm_targets.py")      # bad input: one line, exit 2
 def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog="python benchmarks/swarm_targets.py", description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -152,6 +154,9 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=cli.positive_int, default=100, help="random starts a file")
     ap.add_argument("--sizes", default=None, help="only the files of these team sizes, e.g. 12,16")
     ap.add_argument("--json", type=cli.nonempty, default=None, help="also write the rows to this JSON file")
+    ap.add_argument("--error-clip", type=cli.finite_float, default=None, metavar="M",
+                    help="the learned policy sees its target at most M m away (EnvConfig.error_clip; "
+                         "default: the checkpoint's; 0: the exact error)")
     ap.add_argument("--write-files", action="store_true", help="write the swarm files again, then measure")
     ap.add_argument("--symmetry", action="store_true",
                     help="only ORCA from the exact and from jittered own starts (its deadlocks of symmetry)")
@@ -162,7 +167,7 @@ def main(argv=None) -> int:
     cli_default(None)
     if args.write_files:
         write_files()
-    ctrl = controllers(args.checkpoint or shipped_checkpoint("general"))
+    ctrl = controllers(args.checkpoint or shipped_checkpoint("general"), args.error_clip)
     if args.symmetry:
         rows = symmetry(ctrl)
         if args.json:

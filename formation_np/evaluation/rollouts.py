@@ -592,6 +592,10 @@ def main(argv=None) -> int:
                     help="probability that a communication link fails in a step (default 0)")
     ap.add_argument("--switch-every", type=cli.nonnegative_int, default=0, metavar="K",
                     help="the graph switches between two halves of its edges every K steps (default 0: fixed)")
+    ap.add_argument("--error-clip", type=cli.finite_float, default=None, metavar="M",
+                    help="a learned policy of the 'nearest' observation sees its target at most M m "
+                         "away, in its direction (EnvConfig.error_clip; default: the policy file's "
+                         "setting, 1 m for the shipped swarm policy; 0: the exact error)")
     ap.add_argument("--blas-threads", type=cli.blas_threads, default=None,
                     help="BLAS threads (default 1 unless OPENBLAS_NUM_THREADS is set, as in training)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -612,6 +616,16 @@ def main(argv=None) -> int:
         policy, cfg, meta = load_policy(path)
         args.robot = args.robot or cfg.env.robot
         env_cfg = cfg.env.replace(robot=args.robot)
+        if args.error_clip is not None:
+            if args.controller != "learned" or env_cfg.observation != "nearest":
+                raise ValueError("--error-clip is a setting of a learned policy of the 'nearest' "
+                                 f"observation (this one observes {env_cfg.observation!r})"
+                                 if args.controller == "learned" else
+                                 f"--error-clip is a setting of a learned policy, not of {args.controller}")
+            if not 0 <= args.error_clip <= ENV_RANGES["error_clip"][1]:
+                raise ValueError(f"--error-clip must be a distance in [0, {ENV_RANGES['error_clip'][1]:g}] m "
+                                 f"(0: the exact error), got {args.error_clip:g}")
+            env_cfg = env_cfg.replace(error_clip=args.error_clip)
         if args.formation is not None and args.scenario not in ("random", "hard"):
             raise ValueError("--formation goes with --scenario random or hard (a file given to "
                              "--scenario already holds its own formation)")
@@ -697,7 +711,7 @@ def main(argv=None) -> int:
                         switch_every=args.switch_every, shift=args.shift, start_box=args.start_box,
                         names=lambda p: "--" + p.replace("_", "-"))
     m.update(controller=args.controller, checkpoint=str(path) if learned else None,
-             scenario=args.scenario)
+             scenario=args.scenario, error_clip=env_cfg.error_clip if learned else None)
     if args.scenario == "hard" and not args.json:
         fams = m.pop("families")
         print(f"{'family':>18}  success  final err max (m)  min pair (m)")
