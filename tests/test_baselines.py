@@ -126,7 +126,9 @@ def test_baseline_world_of_every_preset_is_a_valid_world():
     # general preset's absolute neighbour velocities once made baseline_world raise)
     from formation_np.evaluation.baselines import baseline_world
     from formation_np.config import PRESETS
-    for name, cfg in PRESETS.items():
+    deployed = {f"{name} with the nearest options": cfg.replace(env={"error_clip": 0.75, "crowd_sectors": 8})
+                for name, cfg in PRESETS.items() if cfg.env.observation == "nearest"}
+    for name, cfg in {**PRESETS, **deployed}.items():
         w = baseline_world(cfg.env)
-        assert (w.observation, w.action, w.own_state, w.neighbour_velocity) == \
-            ("all", "acceleration", True, "relative"), name
+        assert (w.observation, w.action, w.own_state, w.neighbour_velocity, w.error_clip, w.crowd_sectors) == \
+            ("all", "acceleration", True, "relative", 0.0, 0), name

@@ -38,10 +38,12 @@ from formation_np.world.scenario import Scenario
 
 def baseline_world(env_cfg: EnvConfig) -> EnvConfig:
     """The world of a learned policy's ``env_cfg`` as the baselines drive it: their own
-    interface, the acceleration action and the full "all" observation (robot model,
-    reward, limits, links and noise stay the policy's, so both meet the same world)."""
+    interface, the acceleration action and the full "all" observation, without the "nearest"
+    observation's options (the capped error, the crowd map); robot model, reward, limits,
+    links and noise stay the policy's, so both meet the same world."""
     return env_cfg.replace(action="acceleration", observation="all", own_state=True,
-                           neighbour_velocity="relative", velocity_map="linear", prior_gain=0.0)
+                           neighbour_velocity="relative", velocity_map="linear", prior_gain=0.0,
+                           error_clip=0.0, crowd_sectors=0)
 
 
 def _split(obs: np.ndarray, robot: str):

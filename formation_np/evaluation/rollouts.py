@@ -546,6 +546,7 @@ def evaluate_policy(policy, scenario="random", *, formation=None, env="horizon",
     m.update(robot=env.robot, scenario=kind if kind != "file" else scenario.source or "custom",
              seed=int(seed), steps=steps, sense_noise=sense_noise, act_noise=act_noise,
              own_estimates=bool(own_estimates), link_dropout=link_dropout, switch_every=int(switch_every),
+             error_clip=None if isinstance(policy, str) else env.error_clip,
              reference_velocity=None if reference_velocity is None else [float(v) for v in reference_velocity])
     return m
 
@@ -711,7 +712,7 @@ def main(argv=None) -> int:
                         switch_every=args.switch_every, shift=args.shift, start_box=args.start_box,
                         names=lambda p: "--" + p.replace("_", "-"))
     m.update(controller=args.controller, checkpoint=str(path) if learned else None,
-             scenario=args.scenario, error_clip=env_cfg.error_clip if learned else None)
+             scenario=args.scenario)
     if args.scenario == "hard" and not args.json:
         fams = m.pop("families")
         print(f"{'family':>18}  success  final err max (m)  min pair (m)")

@@ -163,7 +163,7 @@ def _check_meta(meta, path) -> None:
             if not isinstance(v, int) or isinstance(v, bool) or v < low or (high and v > high):
                 raise ValueError(f"checkpoint {path}: meta {key!r} must be an integer in "
                                  f"[{low}, {high or 'inf'}], got {v!r}"[:300])
-    for key in ("rng_state", "best", "eval"):
+    for key in ("rng_state", "best", "eval", "deployed_with"):
         if key in meta and meta[key] is not None and not isinstance(meta[key], dict):
             raise ValueError(f"checkpoint {path}: meta {key!r} must be a JSON object")
 
@@ -277,13 +277,22 @@ def _load(z: zipfile.ZipFile, path: Path, extra: dict):
     return data, config, meta
 
 
-def export_policy(src, dst) -> Path:
+def export_policy(src, dst, env: dict | None = None) -> Path:
     """Write only the deployed actors of checkpoint ``src`` to ``dst`` (a small file to ship):
-    the target actors if ``config.deploy_target_actor``, else the live ones."""
+    the target actors if ``config.deploy_target_actor``, else the live ones. ``env``: EnvConfig
+    changes the policy is deployed with (e.g. ``{"error_clip": 0.75}``, a setting of what it
+    observes that its training did not use), written into the file's configuration (the world
+    ``evaluate`` then builds for it) and listed in its meta as ``"deployed_with"``."""
     arrays, config, meta = load(src)
     key = deployed_key(config)
     if key not in arrays:
         raise ValueError(f"checkpoint {src} has no array {key!r}")
+    if env:
+        try:
+            config = config.replace(env=dict(env))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"env: {e}") from None
+        meta = {**meta, "deployed_with": {**meta.get("deployed_with", {}), **env}}
     return save_policy(dst, arrays[key], config, meta)
 
 
@@ -291,4 +300,5 @@ def save_policy(dst, actor: np.ndarray, config: TrainConfig, meta: dict) -> Path
     """Write a policy file: the deployed actor (K, P) alone, as float32, with the config and the
     sizes, evaluation and seed of ``meta`` (what :func:`export_policy` and an averaged actor ship)."""
     keep = {"actors.params": np.asarray(actor).astype(np.float32)}
-    return save(dst, keep, config, {k: meta[k] for k in ("n_agents", "obs_dim", "eval", "seed") if k in meta})
+    return save(dst, keep, config, {k: meta[k] for k in ("n_agents", "obs_dim", "eval", "seed", "deployed_with")
+                                    if k in meta})

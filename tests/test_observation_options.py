@@ -1,8 +1,10 @@
-"""The crowd map (``EnvConfig.crowd_sectors``, ``observation.crowd_map``): its defining equations
-written out robot by robot, its invariants (renumbering the robots permutes its rows and
-nothing else; turning the world and the frames together leaves it; the sectors of a robot sum
-to its neighbours' weights), its place in the observation and the adapters' bounds, and
-its refusals."""
+"""Two options of the "nearest" observation. The crowd map (``EnvConfig.crowd_sectors``,
+``observation.crowd_map``): its defining equations written out robot by robot, its invariants
+(renumbering the robots permutes its rows and nothing else; turning the world and the frames
+together leaves it; the sectors of a robot sum to its neighbours' weights), its place in the
+observation and the adapters' bounds, and its refusals. The capped error
+(``EnvConfig.error_clip``): its length and direction, and a policy exported to be deployed
+with it (``checkpoint.export_policy(..., env=...)``)."""
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -168,3 +170,24 @@ def test_the_observed_error_is_capped_in_length_and_keeps_its_direction(seed, mo
         EnvConfig(error_clip=3.0)
     with pytest.raises(ValueError, match="error_clip"):
         EnvConfig(observation="nearest", error_clip=-1.0)
+
+
+def test_a_policy_exported_with_a_deployment_setting_carries_it(tmp_path):
+    from formation_np.evaluation.rollouts import load_policy
+    from formation_np.training import checkpoint
+    from formation_np.training.harness import train
+    cfg = preset("general").replace(total_transitions=660, warmup=330, batch_size=32, hidden=(8, 8),
+                                    eval_every=660, eval_random_starts=1, n_envs=6, buffer_size=5_000,
+                                    processes=1, env={"dt": 1.0, "episode_steps": 10})
+    train(cfg, seed=0, out_dir=tmp_path / "run", progress=lambda s: None)
+    plain = checkpoint.export_policy(tmp_path / "run" / "final.npz", tmp_path / "plain.npz")
+    clipped = checkpoint.export_policy(tmp_path / "run" / "final.npz", tmp_path / "clipped.npz",
+                                       env={"error_clip": 0.75})
+    (pa, pc, pm), (ca, cc, cm) = checkpoint.load(plain), checkpoint.load(clipped)
+    np.testing.assert_array_equal(pa["actors.params"], ca["actors.params"])     # the same actor
+    assert pc.env.error_clip == 0.0 and cc.env.error_clip == 0.75
+    assert "deployed_with" not in pm and cm["deployed_with"] == {"error_clip": 0.75}
+    assert cc.replace(env={"error_clip": 0.0}) == pc                          # nothing else changed
+    assert load_policy(clipped)[1].env.error_clip == 0.75                      # evaluate's world
+    with pytest.raises(ValueError, match="env: error_clip must lie in"):
+        checkpoint.export_policy(tmp_path / "run" / "final.npz", tmp_path / "bad.npz", env={"error_clip": -1.0})
