@@ -2,10 +2,12 @@
 
     python benchmarks/far_targets.py [--checkpoint PATH | --policy swarm] [--error-clip M] [--json OUT]
 
-A robot alone (every neighbour slot empty) with its target d m away, in 16 directions of its
-own frame, d from 0.1 to 12 m: the policy's velocity set-point v (``EnvConfig.action =
-"velocity"``), its speed |v| (m/s, capped at v_max) and the angle between v and the direction
-to the target (degrees; 0: straight at it). Beside it, how far the training starts put a robot
+A robot with its target d m ahead (0.1 to 12 m), alone, with a neighbour standing 0.8 m
+ahead, and with one closing in from 1.2 m at 1 m/s (the scenes of
+:mod:`formation_np.evaluation.probes`, each turned to 16 directions of the robot's frame): the
+policy's velocity set-point (``EnvConfig.action = "velocity"``) towards the target and across,
+m/s. A policy that brakes for the neighbour near its target but not far from it lets a far
+target drown its neighbours. Beside it, how far the training starts put a robot
 from its target: the 50th, 95th and 99th percentiles of |p^d - p| at t = 0 over random starts
 of formations of 3 to 8 robots drawn as training draws them (:mod:`formation_np.world.tasks`)
 and of a 48-robot formation in its start box.
@@ -23,62 +25,11 @@ import numpy as np
 
 from formation_np import cli
 from formation_np.evaluation.rollouts import load_policy, random_starts, shipped_checkpoint
-from formation_np.world.observation import capped, observation_slices
+from formation_np.evaluation.probes import SCENES, target_field
 from formation_np.world.scenario import Scenario, load_scenario
 from formation_np.world.tasks import random_offsets
 
-DISTANCES = (0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 8.0, 12.0)
-DIRECTIONS = 16
 SWARM48 = "formation_np/scenarios/swarm/grid_turned48.json"
-
-
-#: the scenes of :func:`scene`: no neighbour; one standing 0.8 m ahead on the way to the target;
-#: one 1.2 m ahead driving at the robot at 1 m/s (positions m, velocities m/s, in the direction
-#: of the target; 5 cm to the side, so that "ahead" is not a knife's edge)
-SCENES = {"alone": None, "standing 0.8 m ahead": ((0.8, 0.05), (0.0, 0.0)),
-          "closing from 1.2 m at 1 m/s": ((1.2, 0.05), (-1.0, 0.0))}
-
-
-def scene(env_cfg, d: float, neighbour, directions: int = DIRECTIONS) -> np.ndarray:
-    """Observations (directions, 1, O) of a robot at rest, its reference still, its target d m
-    away, the whole scene turned to ``directions`` directions of the robot's frame: the "nearest"
-    observation with the error (capped at ``env_cfg.error_clip`` if set, as the world observes
-    it) and, if ``neighbour`` = (position, velocity) in the target's direction is given, that
-    neighbour in the first slot (the others empty: zeros, mask 0, as the world pads them)."""
-    ang = 2 * np.pi * np.arange(directions) / directions
-    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    turn = lambda x, y: np.concatenate([c * x - s * y, s * x + c * y], 1)   # noqa: E731  (directions, 2)
-    sl = observation_slices(2, env_cfg.observation, env_cfg.robot, env_cfg.k_nearest,
-                            env_cfg.own_state, env_cfg.crowd_sectors)
-    obs = np.zeros((directions, 1, max(t.stop for t in sl.values())))
-    obs[:, 0, sl["error"]] = capped(turn(d, 0.0), env_cfg.error_clip)
-    if neighbour is not None:
-        (px, py), (vx, vy) = neighbour
-        obs[:, 0, sl["rel_pos"].start:sl["rel_pos"].start + 2] = turn(px, py)
-        obs[:, 0, sl["rel_vel"].start:sl["rel_vel"].start + 2] = turn(vx, vy)
-        obs[:, 0, sl["mask"].start] = 1.0
-    if "heading" in sl:                                              # facing along its frame
-        obs[:, 0, sl["heading"]] = [1.0, 0.0]
-    return obs
-
-
-def field(policy, env_cfg, distances=DISTANCES) -> list:
-    """Rows {distance, scene: (forward, side)}: the velocity set-point of every :data:`SCENES`
-    scene, turned back into the direction of the target and averaged over the directions, m/s
-    (forward: towards the target; side: |across|), for a velocity set-point of v_max = 1 m/s."""
-    rows = []
-    for d in distances:
-        row = {"distance": d}
-        for name, nb in SCENES.items():
-            obs = scene(env_cfg, d, nb)
-            ang = 2 * np.pi * np.arange(obs.shape[0]) / obs.shape[0]
-            v = policy(obs)[:, 0]
-            v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1.0)   # |v| capped at v_max
-            fwd = v[:, 0] * np.cos(ang) + v[:, 1] * np.sin(ang)
-            side = -v[:, 0] * np.sin(ang) + v[:, 1] * np.cos(ang)
-            row[name] = (float(fwd.mean()), float(np.abs(side).mean()))
-        rows.append(row)
-    return rows
 
 
 def start_distances(cfg, seed: int = 0, draws: int = 400) -> dict:
@@ -125,7 +76,7 @@ def main(argv=None) -> int:
     for name, q in result["start_distances"].items():
         print(f"|p^d - p| at t = 0, {name}: 50 % {q[0]:.2f} m, 95 % {q[1]:.2f} m, 99 % {q[2]:.2f} m")
     for name, env_cfg in worlds.items():
-        rows = field(policy, env_cfg)
+        rows = target_field(policy, env_cfg)
         result["fields"][name] = rows
         print(f"\n{name}: the set-point (forward, side) m/s, its target d m ahead (16 directions)")
         print(f"{'d (m)':>7}" + "".join(f"{n:>30}" for n in SCENES))

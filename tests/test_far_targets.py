@@ -13,13 +13,14 @@ from formation_np.world.scenario import Scenario
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "far_targets.py"
 far = runpy.run_path(str(SCRIPT))
+from formation_np.evaluation.probes import SCENES, scene as far_scene  # noqa: E402
 
 
 def test_a_scene_is_the_observation_of_the_world_it_describes():
     _, cfg, _ = load_policy(shipped_checkpoint("general"))
     env_cfg = cfg.env.replace(error_clip=1.5)
     d = 4.0
-    obs = far["scene"](env_cfg, d, ((0.8, 0.05), (0.0, 0.0)), directions=4)
+    obs = far_scene(env_cfg, d, ((0.8, 0.05), (0.0, 0.0)), directions=4)
     # the same scene as a world: the robot at the origin, its target d m ahead along x (the
     # first direction), the neighbour 0.8 m ahead standing still, their frames at angle 0
     sc = Scenario(initial_positions=np.array([[0.0, 0.0], [0.8, 0.05]]),
@@ -36,7 +37,7 @@ def test_the_capped_rows_repeat_the_row_at_the_cap(tmp_path):
     capped = {r["distance"]: r for r in res["fields"]["error_clip 1 m"]}
     exact = {r["distance"]: r for r in res["fields"]["as trained"]}
     for d in (1.5, 3.0, 12.0):
-        for name in far["SCENES"]:
+        for name in SCENES:
             assert capped[d][name] == capped[1.0][name]
     assert exact[12.0] != exact[1.0]
     assert exact[0.5] == capped[0.5]                                  # below the cap: unchanged
