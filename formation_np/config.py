@@ -320,6 +320,7 @@ TRAIN_RANGES = {
     "eval_random_starts": (0, 100_000), "gamma": (0.0, 1.0),    # (gamma < 1: checked above)
     "processes": (1, 2), "lr_end": (1e-6, 1.0),  # (and > 0: checked above)
     "average_from": (0.0, 1.0),                  # (< 1: checked above)
+    "actor_error_clip": (0.0, 1e4),              # m (0: off)
 }
 
 #: TaskConfig's numeric fields (its spacing, a pair, is checked in TaskConfig): team sizes,
@@ -609,6 +610,14 @@ class TrainConfig:
     about 1/tau updates, instead of the live ones. Measured on 200 random starts: 0.95 -> 0.97
     and 0.46 -> 0.79 success for the final weights of two runs (weight averaging damps the
     swings between checkpoints)."""
+    actor_error_clip: float = 0.0
+    """The shared learner's actor (and the approximator that models it) sees the error to the own
+    target capped in length at this many m, its direction kept; the critic sees it whole (an
+    asymmetric actor-critic: the critic may know more than the policy it judges). What
+    ``EnvConfig.error_clip`` does to a deployed policy's observation, trained: the actor learns
+    the policy it is deployed as, while the critic still tells 1 m from 10 m to go (with the
+    world's observation capped instead, both saw the cap, and the runs collapsed:
+    figures/general.md). Deployed policies apply it (``policy`` reads it). 0: off."""
     average_from: float = 0.0
     """From which fraction of ``total_transitions`` the deployed actor is also averaged over the
     run's evaluations (stochastic weight averaging, :mod:`formation_np.training.averaging`): the
@@ -670,6 +679,9 @@ class TrainConfig:
         for name in ("warmup", "noise_decay"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be an integer >= 0 (transitions), got {getattr(self, name)!r}")
+        if self.actor_error_clip and (self.learner != "shared" or self.env.observation != "nearest"):
+            raise ValueError("actor_error_clip is an option of the shared learner with the 'nearest' "
+                             f"observation, got learner={self.learner!r}, observation={self.env.observation!r}")
         if not 0.0 <= self.average_from < 1.0:
             raise ValueError(f"average_from must lie in [0, 1) (a fraction of the budget; 0: off), "
                              f"got {self.average_from}")

@@ -77,7 +77,7 @@ def test_the_ends_of_each_range_are_accepted(cls, table):
             # lr_end is read (and accepted below 1) by the shared learner only; prior_gain is a
             # prior of the velocity action only; the crowd map and the error cap are options of
             # the "nearest" observation, the map of an even number of sectors >= 4
-            base = (PRESETS["general"] if name == "lr_end" else
+            base = (PRESETS["general"] if name in ("lr_end", "actor_error_clip") else
                     cls(action="velocity") if name == "prior_gain" else
                     cls(observation="nearest") if name in ("error_clip", "crowd_radius", "crowd_sectors") else cls())
             if name == "crowd_sectors":

@@ -191,3 +191,12 @@ def test_a_policy_exported_with_a_deployment_setting_carries_it(tmp_path):
     assert load_policy(clipped)[1].env.error_clip == 0.75                      # evaluate's world
     with pytest.raises(ValueError, match="env: error_clip must lie in"):
         checkpoint.export_policy(tmp_path / "run" / "final.npz", tmp_path / "bad.npz", env={"error_clip": -1.0})
+
+
+def test_the_actors_error_cap_is_refused_where_no_actor_reads_it():
+    from formation_np.config import TrainConfig
+    with pytest.raises(ValueError, match="actor_error_clip is an option of the shared learner"):
+        TrainConfig(actor_error_clip=1.0)                               # the per-agent learner
+    with pytest.raises(ValueError, match="actor_error_clip must lie in"):
+        preset("general").replace(actor_error_clip=-0.5)
+    assert preset("general").replace(actor_error_clip=0.75).actor_error_clip == 0.75

@@ -57,11 +57,12 @@ def _pair(cfg):
             ParallelSharedMADDPG(O, A, K, cfg, np.random.default_rng(0)))
 
 
-@pytest.mark.parametrize("dtype", ["float32", "float64"])
-def test_two_process_shared_update_equals_one_process_bit_for_bit(dtype):
+@pytest.mark.parametrize("dtype, clip", [("float32", 0.0), ("float64", 0.0), ("float32", 0.5)])
+def test_two_process_shared_update_equals_one_process_bit_for_bit(dtype, clip):
     """20 updates with a learning rate that changes every update, full and smaller batches:
-    every loss (approx_error included) and every array, to the last bit."""
-    one, two = _pair(_cfg(dtype=dtype))
+    every loss (approx_error included) and every array, to the last bit (also with the
+    actor's and the approximator's view of the error capped, ``actor_error_clip``)."""
+    one, two = _pair(_cfg(dtype=dtype, actor_error_clip=clip))
     with two:
         assert two.worker is not None
         sizes = (S, S, 40)                    # a smaller batch uses the start of the block

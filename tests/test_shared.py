@@ -154,7 +154,11 @@ def test_critic_input_is_ordered_by_distance():
 
 
 # ---- the update: plain == fast ------------------------------------------------------------
-@pytest.mark.parametrize("changes", [{}, {"policy_estimation": False}, {"absorbing_collision": False}])
+CAPPED = {"actor_error_clip": 1.0, "learner": "shared", "env": LOCAL}    # the actor's view capped
+
+
+@pytest.mark.parametrize("changes", [{}, {"policy_estimation": False}, {"absorbing_collision": False},
+                                     CAPPED, {**CAPPED, "policy_estimation": False}])
 def test_plain_shared_update_equals_the_fast_one(changes):
     rng = np.random.default_rng(1)
     cfg = TrainConfig(dtype="float64", hidden=(16, 16), gamma=0.9, **changes)
@@ -164,10 +168,18 @@ def test_plain_shared_update_equals_the_fast_one(changes):
     _fill(buf, rng, n=5)
     fast = SharedMADDPG(env.obs_dim, 2, 3, cfg, np.random.default_rng(7))
     ref = plain_shared.SharedAgent.from_fast(fast)
+    errors = []
     for _ in range(20):
         b = buf.sample(64, rng)
+        errors.append(np.linalg.norm(b.obs[:, env.obs_slices()["error"]], axis=-1))
         fast.update(b)
         plain_shared.update(ref, b)
+    if cfg.actor_error_clip:            # the cap was at work: the actor saw other inputs than the critic
+        assert (np.concatenate(errors) > cfg.actor_error_clip).mean() > 0.3
+        obs = b.obs[:8]
+        seen = fast.view(obs)
+        assert not np.array_equal(seen, obs) and np.linalg.norm(seen[:, env.obs_slices()["error"]], axis=-1).max() <= 1.0 + 1e-12
+        np.testing.assert_array_equal(fast.policy(obs), fast.policy(seen))     # deployed: the same view
     for name, net in (("actors", ref.actor), ("critics", ref.critic), ("approx", ref.approx)):
         got = plain.from_stack(getattr(fast, name), 0)
         for x, y in zip(got.params(), net.params()):

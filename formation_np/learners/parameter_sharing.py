@@ -57,7 +57,7 @@ from formation_np.ml.distributions import (clamp_log_std, gaussian_entropy,
                                            gaussian_log_prob_and_grads)
 from formation_np.ml.actor_critic import NETWORKS, ActorCritic
 from formation_np.ml.nn import MLP, mse, widen_input
-from formation_np.world.observation import config_width, observation_slices
+from formation_np.world.observation import config_width, error_capped, observation_slices
 
 
 #: neighbour slots on which ``approx_error`` is measured each update
@@ -159,6 +159,15 @@ class SharedMADDPG(ActorCritic):
         self._build_networks(network_sizes(O, A, k, config), config, rng)   # actors, critics, approx
         # the critic's input columns of slot m (m = 0: robot i itself)
         self._own_action_cols = np.arange(O, O + A)[None]                 # (1, A)
+        e = config.env
+        self._error = (observation_slices(2, "nearest", e.robot, e.k_nearest, e.own_state,
+                                          e.crowd_sectors)["error"] if config.actor_error_clip else None)
+
+    def view(self, obs: np.ndarray) -> np.ndarray:
+        """What the actor and the approximator see of observations (..., O): ``obs`` with the
+        error capped at ``config.actor_error_clip`` m (``obs`` itself when that is 0); the
+        critic reads ``obs`` whole."""
+        return error_capped(obs, self._error, self.config.actor_error_clip)
 
     # ---- acting ---------------------------------------------------------------------------
     def _actions(self, net: MLP, obs: np.ndarray) -> np.ndarray:
@@ -166,7 +175,7 @@ class SharedMADDPG(ActorCritic):
         obs = np.asarray(obs)
         if obs.ndim < 1 or obs.shape[-1] != self.O:
             raise ValueError(f"obs must have shape (..., {self.O}), got {obs.shape}")
-        flat = obs.reshape(-1, self.O).astype(net.dtype)
+        flat = self.view(obs.reshape(-1, self.O).astype(net.dtype))
         return np.tanh(net(flat)).reshape(*obs.shape[:-1], self.A)
 
     # acting (formation_np.ml.actor_critic), through _actions above: any number of robots,
@@ -245,7 +254,7 @@ class SharedMADDPG(ActorCritic):
         ``min(APPROX_ERROR_ROWS, S k)`` slots (r, A), for :meth:`approx_error`)."""
         A, lam, k = self.A, self.config.entropy_weight, self.k
         S = nbr_obs.shape[0]
-        xj = nbr_obs.reshape(1, S * k, self.O)
+        xj = self.view(nbr_obs.reshape(1, S * k, self.O))
         o, cache = self.approx.forward(xj)                                # (1, S k, 2A)
         w = nbr_mask.reshape(S * k, 1)
         n = max(float(w.sum()), 1.0)
@@ -274,7 +283,7 @@ class SharedMADDPG(ActorCritic):
         r = self.error_rows(b.obs.shape[0])
         # the first -(-r // k) robots' slots hold them: reshaping only those copies no more
         # than it needs when the batch is a strided view of the replay's rows
-        return np.tanh(self.actors(b.nbr_obs[:-(-r // self.k)].reshape(-1, self.O)[:r]))
+        return np.tanh(self.actors(self.view(b.nbr_obs[:-(-r // self.k)].reshape(-1, self.O)[:r])))
 
     def approx_error(self, mean: np.ndarray, true: np.ndarray, b) -> float:
         """Mean |mean mu^(o_j) - mu(o_j)| over the slots that hold a robot among the first r:
@@ -286,12 +295,12 @@ class SharedMADDPG(ActorCritic):
 
     def target_actions(self, b) -> np.ndarray:
         """The shared target actor's own actions a'_i = tanh(mu'(o'_i)) of Eq. (13): (S, A)."""
-        return np.tanh(self.targets["actors"](b.next_obs))
+        return np.tanh(self.targets["actors"](self.view(b.next_obs)))
 
     def target_means(self, next_nbr_obs: np.ndarray) -> np.ndarray:
         """The target approximator's mean actions tanh(m) on the neighbours' next observations
         o'_j (S, k, O): the a'_j of Eq. (13), (S k, A)."""
-        xj = next_nbr_obs.reshape(-1, self.O)
+        xj = self.view(next_nbr_obs.reshape(-1, self.O))
         return np.tanh(self.targets["approx"](xj)[:, :self.A])
 
     def target_values(self, b, a_next: np.ndarray, m_next: np.ndarray | None) -> np.ndarray:
@@ -308,7 +317,7 @@ class SharedMADDPG(ActorCritic):
                                  "target approximator's means (target_means)")
             a_nbr = m_next
         else:
-            a_nbr = np.tanh(t["actors"](b.next_nbr_obs.reshape(S * k, self.O)))
+            a_nbr = np.tanh(t["actors"](self.view(b.next_nbr_obs.reshape(S * k, self.O))))
         x = self._critic_input(b.next_obs, a_next, b.next_nbr_obs, a_nbr.reshape(S, k, A),
                                b.next_nbr_mask)
         q2 = t["critics"].forward_ones(x)[0][0]                           # (S, 1)
@@ -345,7 +354,7 @@ class SharedMADDPG(ActorCritic):
     def actor_forward(self, b):
         """The actor's pre-tanh outputs u_i = mu(o_i), (1, S, A), and their cache (it reads no
         step of this update, so it may run early)."""
-        return self.actors.forward(b.obs[None])
+        return self.actors.forward(self.view(b.obs)[None])
 
     def actor_gradient(self, b, forward) -> float:
         """Step 4 without its Adam step: Eq. (10) as a loss, -mean_S Q(o_i, tanh(u_i), {o_j,

@@ -14,6 +14,7 @@ import numpy as np
 
 from formation_np.learners.plain import (LOG_STD_MAX, LOG_STD_MIN, Adam, Net, backward, forward,
                                          soft_update, step)
+from formation_np.world.observation import error_capped, observation_slices
 
 
 class SharedAgent:
@@ -52,6 +53,11 @@ def update(ag: SharedAgent, b) -> None:
     S, O = b.obs.shape
     A = b.act.shape[1]
     lam, c, gamma = cfg.entropy_weight, cfg.reward_scale, cfg.gamma
+    e = cfg.env
+    error = observation_slices(2, "nearest", e.robot, e.k_nearest, e.own_state, e.crowd_sectors)["error"]
+
+    def view(obs):          # what the actor and the approximator see: the error capped (or whole)
+        return error_capped(obs, error, cfg.actor_error_clip)
 
     # 1. The shared approximator, Eq. (12): N(tanh(m), exp(l)^2) (mean m, log-std l) fitted to
     #    every neighbour's replayed action from its observation, over the slots that hold a robot
@@ -61,7 +67,7 @@ def update(ag: SharedAgent, b) -> None:
         grads = None
         for slot in range(k):
             w = b.nbr_mask[:, slot:slot + 1]                               # (S, 1)
-            out, cache = forward(ag.approx, b.nbr_obs[:, slot])
+            out, cache = forward(ag.approx, view(b.nbr_obs[:, slot]))
             mean = np.tanh(out[:, :A])
             raw = out[:, A:]
             log_std = np.clip(raw, LOG_STD_MIN, LOG_STD_MAX)
@@ -81,13 +87,13 @@ def update(ag: SharedAgent, b) -> None:
     #    + delta gamma / (1 - gamma) c r (delta: the transition ended in a collision); a'_j the
     #    mean of the target approximator on o'_j (the shared target actor itself without policy
     #    estimation), neighbours of the next step
-    a_own = np.tanh(forward(ag.actor_t, b.next_obs)[0])
+    a_own = np.tanh(forward(ag.actor_t, view(b.next_obs))[0])
     a_nbr = np.empty((S, k, A))
     for slot in range(k):
         if cfg.policy_estimation:
-            a_nbr[:, slot] = np.tanh(forward(ag.approx_t, b.next_nbr_obs[:, slot])[0][:, :A])
+            a_nbr[:, slot] = np.tanh(forward(ag.approx_t, view(b.next_nbr_obs[:, slot]))[0][:, :A])
         else:
-            a_nbr[:, slot] = np.tanh(forward(ag.actor_t, b.next_nbr_obs[:, slot])[0])
+            a_nbr[:, slot] = np.tanh(forward(ag.actor_t, view(b.next_nbr_obs[:, slot]))[0])
     x2 = critic_input(b.next_obs, a_own, b.next_nbr_obs, a_nbr, b.next_nbr_mask)
     q_next = forward(ag.critic_t, x2)[0][:, 0]
     r, delta = c * b.rew, b.done
@@ -103,7 +109,7 @@ def update(ag: SharedAgent, b) -> None:
 
     # 4. Actor, Eq. (10): L = -(1/S) sum_rows Q(o_i, tanh(u_i), {o_j, a_j}, b) + rho (1/(S A)) sum u^2,
     #    u_i = mu(o_i), the neighbours' actions from the replay, the critic just updated held fixed
-    u, cache_a = forward(ag.actor, b.obs)
+    u, cache_a = forward(ag.actor, view(b.obs))
     a_i = np.tanh(u)
     xq = critic_input(b.obs, a_i, b.nbr_obs, b.nbr_act, b.nbr_mask)
     qa, cache_q = forward(ag.critic, xq)

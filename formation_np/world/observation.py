@@ -299,6 +299,17 @@ def capped(e: np.ndarray, most: float) -> np.ndarray:
     return e * (most / np.maximum(n, most))
 
 
+def error_capped(obs: np.ndarray, error: slice, most: float) -> np.ndarray:
+    """Observations ``obs`` (..., O) with their error entries ``error`` (the slice of "error")
+    capped in length at ``most`` m (:func:`capped`): a copy, or ``obs`` itself when ``most`` is 0
+    (``TrainConfig.actor_error_clip``: what the actor sees of an observation the critic sees whole)."""
+    if not most:
+        return obs
+    out = np.array(obs, copy=True)
+    out[..., error] = capped(out[..., error], most)
+    return out
+
+
 def crowd_map(p: np.ndarray, vel: np.ndarray, dist: np.ndarray, frame, sectors: int,
               radius: float, relative: bool = False):
     """The crowd map of every robot (``EnvConfig.crowd_sectors``): where the others within
