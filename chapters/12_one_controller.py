@@ -362,6 +362,47 @@ for n, side in ((2, 1.5), (5, 1.2), (8, 1.2), (12, 1.2), (4, 0.7), (4, 4.0)):
 # to work (at full budget; the README gives the numbers of 100 starts).
 # The warning says *outside*; it does not promise failure.
 #
+# ### Crowds: a far target drowns the neighbours
+#
+# The shipped `swarm` policy is `general` trained on with teams of 12-24 (a second stage,
+# `--preset swarm`). As trained it still fails most random starts of 32 or more robots, and
+# not for want of sight: a policy is a function of its observation, so ask it. Put a robot at
+# rest with its target d metres ahead and a neighbour standing 0.8 m ahead on the way
+# (`formation_np.evaluation.probes`: the scene turned to 16 directions of its frame), and read
+# its velocity set-point towards the target:
+
+# %%
+from formation_np.evaluation.probes import target_field
+
+swarm, scfg, _ = load_policy(shipped_checkpoint("swarm"))
+as_trained, look_ahead = scfg.env.replace(error_clip=0.0), scfg.env     # the file ships 0.75 m
+for name, world in (("as trained", as_trained), (f"look-ahead {look_ahead.error_clip} m", look_ahead)):
+    rows = target_field(swarm, world, distances=(0.75, 2.0, 8.0))
+    print(f"{name:18s}" + "  ".join(f"d = {r['distance']:4.2f} m: alone {r['alone'][0]:.2f}, "
+                                     f"neighbour ahead {r['standing 0.8 m ahead'][0]:.2f} m/s" for r in rows))
+
+# %% [markdown]
+# Near its target it brakes for the neighbour; 2 m or more from it, it does not: the far target
+# drowns the neighbour, and in a crowd every robot is far from its target while it crosses.
+# `EnvConfig.error_clip` shows each robot its target at most M m away, in its direction — a
+# look-ahead point on the straight line to it, as in pure pursuit — so it drives everywhere as
+# it drives M m from its target, braking included. The shipped `swarm` file is deployed with
+# M = 0.75 m (the actor unchanged; `evaluate --error-clip 0` runs it as trained). On random
+# starts of 32 robots:
+
+# %%
+crowd = load_scenario(shipped_checkpoint("swarm").parents[1] / "scenarios" / "swarm" / "permuted32.json")
+few = book.budget(20, 2)
+for name, world in (("as trained", as_trained), ("look-ahead", look_ahead), ("ORCA", scfg.env)):
+    pol = "orca" if name == "ORCA" else swarm
+    res = evaluate_policy(pol, "random", formation=crowd, env=world, episodes=few, seed=0)
+    print(f"{name:10s}: success {res['success_rate']:.0%} of {few}, closest pair {res['min_pair_distance']:.2f} m")
+
+# %% [markdown]
+# Training with the cap does not do the same (`figures/general.md`): the progress reward then
+# teaches the policy to hurry at a target that looks 0.75 m away, and the caution the look-ahead
+# borrows is trained out.
+#
 # ## 6. Your own formation
 #
 # A formation is a scenario file (the format: `formation_np/world/scenario.py` and the README). For
