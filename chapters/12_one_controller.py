@@ -365,8 +365,8 @@ for n, side in ((2, 1.5), (5, 1.2), (8, 1.2), (12, 1.2), (4, 0.7), (4, 4.0)):
 # ### Crowds: a far target drowns the neighbours
 #
 # The shipped `swarm` policy is `general` trained on with teams of 12-24 (a second stage,
-# `--preset swarm`). As trained it still fails most random starts of 32 or more robots, and
-# not for want of sight: a policy is a function of its observation, so ask it. Put a robot at
+# `--preset swarm`). As trained it fails half the random starts of 32 robots and nearly all of
+# 48 or 64, and not for want of sight: a policy is a function of its observation, so ask it. Put a robot at
 # rest with its target d metres ahead and a neighbour standing 0.8 m ahead on the way
 # (`formation_np.evaluation.probes`: the scene turned to 16 directions of its frame), and read
 # its velocity set-point towards the target:
@@ -377,9 +377,10 @@ from formation_np.evaluation.probes import target_field
 swarm, scfg, _ = load_policy(shipped_checkpoint("swarm"))
 as_trained, look_ahead = scfg.env.replace(error_clip=0.0), scfg.env     # the file ships 0.75 m
 for name, world in (("as trained", as_trained), (f"look-ahead {look_ahead.error_clip} m", look_ahead)):
-    rows = target_field(swarm, world, distances=(0.75, 2.0, 8.0))
-    print(f"{name:18s}" + "  ".join(f"d = {r['distance']:4.2f} m: alone {r['alone'][0]:.2f}, "
-                                     f"neighbour ahead {r['standing 0.8 m ahead'][0]:.2f} m/s" for r in rows))
+    print(name)
+    for r in target_field(swarm, world, distances=(0.75, 2.0, 8.0)):
+        print(f"  target {r['distance']:4.2f} m ahead: alone {r['alone'][0]:.2f} m/s, "
+              f"a neighbour 0.8 m ahead {r['standing 0.8 m ahead'][0]:.2f} m/s")
 
 # %% [markdown]
 # Near its target it brakes for the neighbour; 2 m or more from it, it does not: the far target
