@@ -153,6 +153,7 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", default=None, help="the general policy (default: the shipped one)")
     ap.add_argument("--episodes", type=cli.positive_int, default=100, help="random starts a file")
     ap.add_argument("--sizes", default=None, help="only the files of these team sizes, e.g. 12,16")
+    ap.add_argument("--seed", type=cli.seed, default=0, help="seed of the random starts (default 0)")
     ap.add_argument("--json", type=cli.nonempty, default=None, help="also write the rows to this JSON file")
     ap.add_argument("--error-clip", type=cli.finite_float, default=None, metavar="M",
                     help="the learned policy sees its target at most M m away (EnvConfig.error_clip; "
@@ -178,7 +179,7 @@ def main(argv=None) -> int:
         sc = load_scenario(path)
         if args.sizes and str(sc.n_agents) not in args.sizes.split(","):
             continue
-        p, th = random_starts(np.random.default_rng(0), args.episodes, sc, ctrl["general"][1])
+        p, th = random_starts(np.random.default_rng(args.seed), args.episodes, sc, ctrl["general"][1])
         for cond, (s, h) in (("own start", (sc.initial_positions[None], sc.initial_headings[None])),
                              ("random starts", (p, th))):
             res = measure(ctrl, sc, s, h)
