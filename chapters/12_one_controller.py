@@ -388,8 +388,10 @@ for name, world in (("as trained", as_trained), (f"look-ahead {look_ahead.error_
 # `EnvConfig.error_clip` shows each robot its target at most M m away, in its direction — a
 # look-ahead point on the straight line to it, as in pure pursuit — so it drives everywhere as
 # it drives M m from its target, braking included. The shipped `swarm` file is deployed with
-# M = 0.75 m (the actor unchanged; `evaluate --error-clip 0` runs it as trained). On random
-# starts of 32 robots:
+# M = 0.75 m (the actor unchanged; `evaluate --error-clip 0` runs it as trained), and so is the
+# `general` file this chapter has used all along (`gcfg.env.error_clip`): with it, `general`,
+# trained on 3-8 robots, solves random crowds of 12-64 as often as `swarm` does
+# (`figures/general.md`). On random starts of 32 robots:
 
 # %%
 crowd = load_scenario(shipped_checkpoint("swarm").parents[1] / "scenarios" / "swarm" / "permuted32.json")
