@@ -24,7 +24,7 @@ import sys
 import numpy as np
 
 from formation_np import cli
-from formation_np.evaluation.rollouts import load_policy, random_starts, shipped_checkpoint
+from formation_np.evaluation.rollouts import load_policy, random_starts, shipped_checkpoint, with_error_clip
 from formation_np.evaluation.probes import SCENES, target_field
 from formation_np.world.scenario import Scenario, load_scenario
 from formation_np.world.tasks import random_offsets
@@ -57,21 +57,26 @@ def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog="python benchmarks/far_targets.py", description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", type=cli.nonempty, default=None, help="a policy of the 'nearest' observation")
-    ap.add_argument("--policy", default="swarm", help="a shipped policy (default: swarm)")
+    ap.add_argument("--policy", default=None, help="a shipped policy (default: swarm; not with --checkpoint)")
     ap.add_argument("--error-clip", type=cli.finite_float, default=None, metavar="M",
                     help="the target seen at most M m away (default: the checkpoint's setting)")
     ap.add_argument("--json", type=cli.nonempty, default=None, help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
-    out = None if args.json is None else cli.output_file(args.json, "--json")
-    policy, cfg, _ = load_policy(args.checkpoint or shipped_checkpoint(args.policy))
+    if args.checkpoint is not None and args.policy is not None:
+        raise ValueError("--checkpoint and --policy both name a policy: give one")
+    path = args.checkpoint or shipped_checkpoint(args.policy or "swarm")
+    policy, cfg, _ = load_policy(path)
     if cfg.env.observation != "nearest" or cfg.env.action != "velocity":
         raise ValueError("the policy must observe 'nearest' and command a velocity set-point (the "
                          f"general and swarm presets), got {cfg.env.observation!r} / {cfg.env.action!r}")
+    deployed = with_error_clip(cfg, args.error_clip)          # (refused here: a bad --error-clip)
+    out = None if args.json is None else cli.output_file(args.json, "--json", {"--checkpoint": path})
     exact = cfg.env.replace(error_clip=0.0)
-    worlds = {"as trained": exact}
-    clip = cfg.env.error_clip if args.error_clip is None else args.error_clip
-    if clip:
-        worlds[f"error_clip {clip:g} m"] = exact.replace(error_clip=clip)
+    # a policy trained with its actor's view capped (actor_error_clip) caps it itself, always
+    own = f" (its actor caps the error at {cfg.actor_error_clip:g} m)" if cfg.actor_error_clip else ""
+    worlds = {"as trained" + own: exact}
+    if deployed.error_clip:
+        worlds[f"error_clip {deployed.error_clip:g} m"] = deployed
     result = {"start_distances": start_distances(cfg), "fields": {}}
     for name, q in result["start_distances"].items():
         print(f"|p^d - p| at t = 0, {name}: 50 % {q[0]:.2f} m, 95 % {q[1]:.2f} m, 99 % {q[2]:.2f} m")

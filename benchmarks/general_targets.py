@@ -23,7 +23,7 @@ from formation_np.evaluation.baselines import baseline_world
 from formation_np.evaluation.conditions import Condition
 from formation_np.evaluation.rollouts import (EVAL_SECONDS, POLICY_WORK, check_rollout_budget,
                                               load_policy, random_starts, run_condition,
-                                              shipped_checkpoint)
+                                              shared_policy, shipped_checkpoint, with_error_clip)
 from formation_np.world.hard_starts import FAMILIES
 from formation_np.world.observation import observation_width
 from formation_np.world.scenario import load_scenario, paper_scenario
@@ -41,11 +41,10 @@ def controllers(general_path, error_clip=None):
     """{name: (policy, EnvConfig)}: the learned ones in their checkpoints' worlds, ORCA by name
     in the horizon world as it drives it (the acceleration action, the "all" observation;
     with a moving reference, its feed-forward: formation_np.evaluation.conditions.Condition.policy)."""
-    pol, cfg, _ = load_policy(general_path)
-    if error_clip is not None:              # the target seen at most this far (m)
-        cfg = cfg.replace(env={"error_clip": error_clip})
+    pol, cfg, _ = shared_policy(general_path)
     hp, hcfg, _ = load_policy(shipped_checkpoint("horizon"))
-    return {"general": (pol, cfg.env), "horizon": (hp, hcfg.env), "orca": ("orca", baseline_world(hcfg.env))}
+    return {"general": (pol, with_error_clip(cfg, error_clip)), "horizon": (hp, hcfg.env),
+            "orca": ("orca", baseline_world(hcfg.env))}
 
 
 def measure(ctrl, sc, starts, headings, condition: Condition = Condition()) -> dict:
@@ -77,16 +76,11 @@ def main(argv=None) -> int:
                          "default: the checkpoint's; 0: the exact error)")
     args = ap.parse_args(argv)
     # everything that can be refused is refused before the first rollout
-    out = None if args.json is None else cli.output_file(args.json, "--json")
+    path = args.checkpoint or shipped_checkpoint("general")
+    out = None if args.json is None else cli.output_file(args.json, "--json", {"--checkpoint": path})
     from formation_np.blas_threads import cli_default
     cli_default(None)
-    path = args.checkpoint or shipped_checkpoint("general")
-    learner = load_policy(path)[1].learner             # (a missing, damaged or NaN file: one line)
-    if learner != "shared":
-        raise ValueError(f"--checkpoint {path} holds a per-agent policy (learner {learner!r}, for "
-                         "one N); this script compares one policy for every formation: give a "
-                         "shared-learner checkpoint (train --preset general)")
-    ctrl = controllers(path, args.error_clip)
+    ctrl = controllers(path, args.error_clip)      # (a missing, damaged, NaN or per-agent file: one line)
     k, rows = args.episodes, []
     env0 = ctrl["horizon"][1]
     # memory and work: the largest batch is k starts of the largest formation, at the smallest dt

@@ -27,8 +27,10 @@ import numpy as np
 from formation_np import cli
 from formation_np.evaluation.baselines import baseline_world
 from formation_np.evaluation.conditions import Condition
-from formation_np.evaluation.rollouts import (load_policy, random_starts, run_condition,
-                                              shipped_checkpoint)
+from formation_np.evaluation.rollouts import (EVAL_SECONDS, POLICY_WORK, check_rollout_budget,
+                                              random_starts, run_condition, shared_policy,
+                                              shipped_checkpoint, with_error_clip)
+from formation_np.world.observation import observation_width
 from formation_np.world.scenario import Scenario, load_scenario
 
 SWARM = Path(__file__).resolve().parents[1] / "formation_np" / "scenarios" / "swarm"
@@ -108,10 +110,9 @@ def controllers(general_path, error_clip=None):
     """{name: (policy, EnvConfig)}: the learned policy in its checkpoint's world, ORCA by name in
     that world as it drives it (the acceleration action, the "all" observation; with a
     moving reference, its feed-forward: formation_np.evaluation.conditions.Condition.policy)."""
-    pol, cfg, _ = load_policy(general_path)
-    if error_clip is not None:              # the target seen at most this far (m)
-        cfg = cfg.replace(env={"error_clip": error_clip})
-    return {"general": (pol, cfg.env), "orca": ("orca", baseline_world(cfg.env))}
+    pol, cfg, _ = shared_policy(general_path)
+    env = with_error_clip(cfg, error_clip)
+    return {"general": (pol, env), "orca": ("orca", baseline_world(env))}
 
 
 def measure(ctrl, sc, starts, headings) -> dict:
@@ -150,7 +151,8 @@ def symmetry(ctrl, names=("abreast24", "grid_reversed16", "circle_swap12"), jitt
 def main(argv=None) -> int:
     ap = cli.ArgumentParser(prog="python benchmarks/swarm_targets.py", description=__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default=None, help="the general policy (default: the shipped one)")
+    ap.add_argument("--checkpoint", type=cli.nonempty, default=None,
+                    help="a policy for any formation (default: the shipped general one)")
     ap.add_argument("--episodes", type=cli.positive_int, default=100, help="random starts a file")
     ap.add_argument("--sizes", default=None, help="only the files of these team sizes, e.g. 12,16")
     ap.add_argument("--seed", type=cli.seed, default=0, help="seed of the random starts (default 0)")
@@ -162,23 +164,38 @@ def main(argv=None) -> int:
     ap.add_argument("--symmetry", action="store_true",
                     help="only ORCA from the exact and from jittered own starts (its deadlocks of symmetry)")
     args = ap.parse_args(argv)
+    # everything that can be refused is refused before the work, not after it
+    path = args.checkpoint or shipped_checkpoint("general")
     if args.json:
-        cli.check_writable_target(args.json, "--json")     # before the work, not after it
+        cli.output_file(args.json, "--json", {"--checkpoint": path})
+    ctrl = controllers(path, args.error_clip)
+    files = sorted(SWARM.glob("*.json"), key=lambda p: load_scenario(p).n_agents)
+    sizes = {load_scenario(p).n_agents for p in files}
+    if args.sizes is not None:
+        try:
+            want = {int(x) for x in args.sizes.split(",")}
+        except ValueError:
+            want = set()
+        if not want or not want <= sizes:
+            raise ValueError(f"--sizes must be team sizes of the swarm files, comma-separated "
+                             f"({','.join(map(str, sorted(sizes)))}), got {args.sizes!r}")
+        files = [p for p in files if load_scenario(p).n_agents in want]
+    n_max = max(load_scenario(p).n_agents for p in files)
+    check_rollout_budget(args.episodes, int(round(EVAL_SECONDS / ctrl["general"][1].dt)), n_max,
+                         what="--episodes", obs_dim=observation_width(n_max, "all", ctrl["orca"][1].robot),
+                         policy_work=POLICY_WORK["orca"])
     from formation_np.blas_threads import cli_default
     cli_default(None)
     if args.write_files:
         write_files()
-    ctrl = controllers(args.checkpoint or shipped_checkpoint("general"), args.error_clip)
     if args.symmetry:
         rows = symmetry(ctrl)
         if args.json:
             cli.write_atomic(args.json, cli.dumps(rows) + "\n", arg="--json")
         return 0
     rows = []
-    for path in sorted(SWARM.glob("*.json"), key=lambda p: load_scenario(p).n_agents):
+    for path in files:
         sc = load_scenario(path)
-        if args.sizes and str(sc.n_agents) not in args.sizes.split(","):
-            continue
         p, th = random_starts(np.random.default_rng(args.seed), args.episodes, sc, ctrl["general"][1])
         for cond, (s, h) in (("own start", (sc.initial_positions[None], sc.initial_headings[None])),
                              ("random starts", (p, th))):

@@ -197,12 +197,17 @@ def output_dir(path, arg: str = "--out") -> Path:
     return p
 
 
-def output_file(path, arg: str) -> Path:
+def output_file(path, arg: str, inputs: dict | None = None) -> Path:
     """An output file's path: not empty, not a folder (nor written as one, ``dir/``), not a
-    symlink, its folder created (as :func:`output_dir`)."""
+    symlink, none of the files ``inputs`` (flag -> path) the work reads (the output would
+    replace it), its folder created (as :func:`output_dir`)."""
     if path is None or str(path).strip() == "":
         raise ValueError(f"{arg} must name a file, got an empty path")
     p = Path(path)
+    for flag, src in (inputs or {}).items():
+        if src is not None and Path(src).exists() and p.exists() and p.resolve() == Path(src).resolve():
+            raise ValueError(f"{arg} and {flag} name the same file {path}: the output would replace "
+                             "what is read; give another name")
     if p.is_dir() or str(path).endswith(("/", os.sep)):
         raise ValueError(f"{arg} {path} is a folder; give a file name")
     check_writable_target(p, arg)

@@ -225,6 +225,8 @@ class EnvConfig:
         if self.crowd_sectors and (self.crowd_sectors < 4 or self.crowd_sectors % 2):
             raise ValueError(f"crowd_sectors must be 0 (off) or an even number >= 4 (the sector "
                              f"bumps then sum to one), got {self.crowd_sectors!r}")
+        if 0 < self.error_clip < MIN_CLIP:
+            raise ValueError(f"error_clip must be 0 (the exact error) or at least {MIN_CLIP} m, got {self.error_clip!r}")
         if self.error_clip and self.observation != "nearest":
             raise ValueError(f"error_clip is an option of the 'nearest' observation, got "
                              f"observation={self.observation!r}")
@@ -275,6 +277,10 @@ class EnvConfig:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
 
+
+#: the smallest error cap, m (``EnvConfig.error_clip``, ``TrainConfig.actor_error_clip``): below
+#: a centimetre a capped error hides the target rather than bringing it nearer
+MIN_CLIP = 0.01
 
 #: Ranges of the numeric fields, checked at construction (``_check_ranges``): what a physical
 #: robot or a learner could have. Beyond them a value is a typo or an attack, not a setting
@@ -377,8 +383,12 @@ def _check_types(obj) -> None:
         if kind == "float":
             if not isinstance(v, Real) or isinstance(v, (bool, _np_bool())):
                 raise TypeError(f"{f.name} must be a number, got {v!r}")
-            if not math.isfinite(v) and not (f.name in _MAY_BE_INFINITE and v == math.inf):
-                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+            try:                                   # (an integer of 400 digits overflows a float)
+                finite = math.isfinite(v)
+            except OverflowError:
+                finite = False
+            if not finite and not (f.name in _MAY_BE_INFINITE and v == math.inf):
+                raise ValueError(f"{f.name} must be a finite number, got {v!r}"[:200])
         if kind == "str" and not isinstance(v, str):
             raise TypeError(f"{f.name} must be a string, got {v!r}")
         if kind == "tuple":
@@ -679,6 +689,8 @@ class TrainConfig:
         for name in ("warmup", "noise_decay"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be an integer >= 0 (transitions), got {getattr(self, name)!r}")
+        if 0 < self.actor_error_clip < MIN_CLIP:
+            raise ValueError(f"actor_error_clip must be 0 (off) or at least {MIN_CLIP} m, got {self.actor_error_clip!r}")
         if self.actor_error_clip and (self.learner != "shared" or self.env.observation != "nearest"):
             raise ValueError("actor_error_clip is an option of the shared learner with the 'nearest' "
                              f"observation, got learner={self.learner!r}, observation={self.env.observation!r}")

@@ -200,3 +200,51 @@ def test_the_actors_error_cap_is_refused_where_no_actor_reads_it():
     with pytest.raises(ValueError, match="actor_error_clip must lie in"):
         preset("general").replace(actor_error_clip=-0.5)
     assert preset("general").replace(actor_error_clip=0.75).actor_error_clip == 0.75
+
+
+def test_the_look_ahead_flag_is_refused_where_it_would_change_nothing_or_break_the_policy(tmp_path):
+    from formation_np.evaluation.rollouts import load_policy, shipped_checkpoint, with_error_clip
+    from formation_np.training import checkpoint
+    _, cfg, _ = load_policy(shipped_checkpoint("general"))
+    assert with_error_clip(cfg, None) == cfg.env and with_error_clip(cfg, -0.0).error_clip == 0.0
+    assert str(with_error_clip(cfg, -0.0).error_clip) == "0.0"                 # not "-0.0"
+    with pytest.raises(ValueError, match="this policy was trained seeing its target at most 0.75 m"):
+        with_error_clip(cfg.replace(actor_error_clip=0.75), 0.0)
+    with pytest.raises(ValueError, match="--error-clip is a setting of a learned policy of the 'nearest'"):
+        with_error_clip(load_policy(shipped_checkpoint("horizon"))[1], 1.0)
+    for bad in (-1.0, 1e-5, 2e4):
+        with pytest.raises(ValueError, match=r"--error-clip must be 0 \(the exact error\) or a distance"):
+            with_error_clip(cfg, bad)
+    # export_policy: a policy file re-exported keeps its actor; what would break it is refused
+    again = checkpoint.export_policy(shipped_checkpoint("general"), tmp_path / "g.npz", env={"error_clip": 1.0})
+    np.testing.assert_array_equal(checkpoint.load(again)[0]["actors.params"],
+                                  checkpoint.load(shipped_checkpoint("general"))[0]["actors.params"])
+    assert checkpoint.load(again)[1].env.error_clip == 1.0
+    with pytest.raises(ValueError, match="only error_clip may change at deployment"):
+        checkpoint.export_policy(again, tmp_path / "k.npz", env={"k_nearest": 5})
+    with pytest.raises(ValueError, match="is the checkpoint it exports from"):
+        checkpoint.export_policy(again, again, env={"error_clip": 0.5})
+    with pytest.raises(ValueError, match="error_clip must be a finite number"):
+        EnvConfig(observation="nearest", error_clip=10 ** 400)                # not an OverflowError
+    with pytest.raises(ValueError, match="at least 0.01 m"):
+        EnvConfig(observation="nearest", error_clip=1e-300)
+
+
+def test_the_benchmarks_refuse_an_output_that_would_replace_their_input(tmp_path, capsys):
+    import runpy
+    from pathlib import Path
+    from formation_np.evaluation.rollouts import shipped_checkpoint
+    from formation_np.training import checkpoint
+    victim = checkpoint.export_policy(shipped_checkpoint("general"), tmp_path / "victim.npz")
+    before = victim.read_bytes()
+    root = Path(__file__).resolve().parents[1] / "benchmarks"
+    for script, extra in (("far_targets.py", []), ("swarm_targets.py", ["--sizes", "12"]),
+                          ("general_targets.py", [])):
+        main = runpy.run_path(str(root / script))["main"]
+        assert main(["--checkpoint", str(victim), "--json", str(victim), *extra]) == 2, script
+        assert "name the same file" in capsys.readouterr().err, script
+    assert victim.read_bytes() == before
+    main = runpy.run_path(str(root / "swarm_targets.py"))["main"]
+    for bad in ("13", "abc", "12,x"):
+        assert main(["--sizes", bad]) == 2
+        assert "--sizes must be team sizes" in capsys.readouterr().err

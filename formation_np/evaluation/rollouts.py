@@ -31,7 +31,7 @@ from formation_np.evaluation.baselines import CONTROLLERS, baseline_world
 from formation_np.evaluation.conditions import (Condition, check_conditions,  # noqa: F401
                                                 random_starts, shift_scenario, shift_starts,
                                                 with_noise)
-from formation_np.config import ENV_RANGES, EnvConfig
+from formation_np.config import ENV_RANGES, MIN_CLIP, EnvConfig
 from formation_np.world.consensus import Consensus
 from formation_np.world.env import FormationEnv, nearest_distances
 from formation_np.world.observation import observation_width
@@ -387,6 +387,40 @@ def run_condition(policy, scenario: Scenario, env_cfg: EnvConfig, condition: Con
 SHIPPED = ("unicycle", "point", "horizon", "general", "swarm")
 
 
+def with_error_clip(cfg, clip, flag: str = "--error-clip") -> EnvConfig:
+    """The world a learned policy of configuration ``cfg`` is evaluated in, its target seen at
+    most ``clip`` m away (``EnvConfig.error_clip``, the look-ahead; None: the policy file's own
+    setting, 0: the exact error). ValueError, naming ``flag``, for a policy whose observation has
+    no such setting, for one that caps its own view (``TrainConfig.actor_error_clip``: the cap
+    is part of the policy, and a flag that seemed to change it would change nothing) and for a
+    distance out of range."""
+    if clip is None:
+        return cfg.env
+    if cfg.env.observation != "nearest":
+        raise ValueError(f"{flag} is a setting of a learned policy of the 'nearest' observation "
+                         f"(this one observes {cfg.env.observation!r})")
+    if getattr(cfg, "actor_error_clip", 0.0):
+        raise ValueError(f"{flag}: this policy was trained seeing its target at most "
+                         f"{cfg.actor_error_clip:g} m away (actor_error_clip); that cap is part of "
+                         f"the policy, and {flag} cannot change it")
+    low, high = MIN_CLIP, ENV_RANGES["error_clip"][1]
+    if not (clip == 0 or low <= clip <= high):
+        raise ValueError(f"{flag} must be 0 (the exact error) or a distance in [{low:g}, {high:g}] m, "
+                         f"got {clip:g}")
+    return cfg.env.replace(error_clip=float(clip) + 0.0)        # (+ 0.0: -0 is 0)
+
+
+def shared_policy(path, flag: str = "--checkpoint"):
+    """``load_policy(path)`` for a policy for any formation (the shared learner's), refused in one
+    line (naming ``flag``) for a per-agent policy, whose networks are built for one N."""
+    pol, cfg, meta = load_policy(path)
+    if cfg.learner != "shared":
+        raise ValueError(f"{flag} {path} holds a per-agent policy (learner {cfg.learner!r}, for "
+                         "one N); this compares one policy for every formation: give a "
+                         "shared-learner checkpoint (train --preset general)")
+    return pol, cfg, meta
+
+
 def shipped_checkpoint(name: str) -> Path:
     """The policy shipped in the package under ``name`` (one of ``SHIPPED``)."""
     if name not in SHIPPED:
@@ -595,8 +629,9 @@ def main(argv=None) -> int:
                     help="the graph switches between two halves of its edges every K steps (default 0: fixed)")
     ap.add_argument("--error-clip", type=cli.finite_float, default=None, metavar="M",
                     help="a learned policy of the 'nearest' observation sees its target at most M m "
-                         "away, in its direction (EnvConfig.error_clip; default: the policy file's "
-                         "setting, 1 m for the shipped swarm policy; 0: the exact error)")
+                         "away, in its direction (EnvConfig.error_clip, the look-ahead; default: the "
+                         "policy file's setting, 0.75 m for the shipped general and swarm policies; "
+                         "0: the exact error)")
     ap.add_argument("--blas-threads", type=cli.blas_threads, default=None,
                     help="BLAS threads (default 1 unless OPENBLAS_NUM_THREADS is set, as in training)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -618,15 +653,9 @@ def main(argv=None) -> int:
         args.robot = args.robot or cfg.env.robot
         env_cfg = cfg.env.replace(robot=args.robot)
         if args.error_clip is not None:
-            if args.controller != "learned" or env_cfg.observation != "nearest":
-                raise ValueError("--error-clip is a setting of a learned policy of the 'nearest' "
-                                 f"observation (this one observes {env_cfg.observation!r})"
-                                 if args.controller == "learned" else
-                                 f"--error-clip is a setting of a learned policy, not of {args.controller}")
-            if not 0 <= args.error_clip <= ENV_RANGES["error_clip"][1]:
-                raise ValueError(f"--error-clip must be a distance in [0, {ENV_RANGES['error_clip'][1]:g}] m "
-                                 f"(0: the exact error), got {args.error_clip:g}")
-            env_cfg = env_cfg.replace(error_clip=args.error_clip)
+            if args.controller != "learned":
+                raise ValueError(f"--error-clip is a setting of a learned policy, not of {args.controller}")
+            env_cfg = with_error_clip(cfg.replace(env=env_cfg), args.error_clip)
         if args.formation is not None and args.scenario not in ("random", "hard"):
             raise ValueError("--formation goes with --scenario random or hard (a file given to "
                              "--scenario already holds its own formation)")

@@ -277,22 +277,41 @@ def _load(z: zipfile.ZipFile, path: Path, extra: dict):
     return data, config, meta
 
 
+#: the EnvConfig settings a policy may be deployed with that its training did not use
+#: (:func:`export_policy`'s ``env``): any other change would alter what the actor observes or
+#: what its output means, and the file would be unusable or silently wrong
+DEPLOYMENT_SETTINGS = ("error_clip",)
+
+
 def export_policy(src, dst, env: dict | None = None) -> Path:
     """Write only the deployed actors of checkpoint ``src`` to ``dst`` (a small file to ship):
-    the target actors if ``config.deploy_target_actor``, else the live ones. ``env``: EnvConfig
-    changes the policy is deployed with (e.g. ``{"error_clip": 0.75}``, a setting of what it
-    observes that its training did not use), written into the file's configuration (the world
-    ``evaluate`` then builds for it) and listed in its meta as ``"deployed_with"``."""
+    the target actors if ``config.deploy_target_actor``, else the live ones (a policy file's
+    own actor if ``src`` is one). ``env``: the :data:`DEPLOYMENT_SETTINGS` the policy is deployed
+    with (e.g. ``{"error_clip": 0.75}``, the look-ahead), written into the file's configuration
+    (the world ``evaluate`` then builds for it) and listed in its meta as ``"deployed_with"``."""
+    if Path(dst).exists() and Path(src).exists() and Path(dst).resolve() == Path(src).resolve():
+        raise ValueError(f"dst {dst} is the checkpoint it exports from: give another file")
     arrays, config, meta = load(src)
     key = deployed_key(config)
+    if key not in arrays and not any(k.startswith("critics.") for k in arrays):
+        key = "actors.params"                        # a policy file: its one actor is the deployed one
     if key not in arrays:
         raise ValueError(f"checkpoint {src} has no array {key!r}")
     if env:
+        if not isinstance(env, dict):
+            raise TypeError(f"env must be a dict of EnvConfig settings, got {type(env).__name__}")
+        other = sorted(set(map(str, env)) - set(DEPLOYMENT_SETTINGS))
+        if other:
+            raise ValueError(f"env: only {', '.join(DEPLOYMENT_SETTINGS)} may change at deployment "
+                             f"(a change of {', '.join(other)} would alter what the policy observes or "
+                             "what its output means)")
         try:
-            config = config.replace(env=dict(env))
+            env = {k: float(v) if isinstance(v, (int, float, np.floating, np.integer))
+                   and not isinstance(v, (bool, np.bool_)) else v for k, v in env.items()}
+            config = config.replace(env=env)
         except (TypeError, ValueError) as e:
             raise ValueError(f"env: {e}") from None
-        meta = {**meta, "deployed_with": {**meta.get("deployed_with", {}), **env}}
+        meta = {**meta, "deployed_with": {**(meta.get("deployed_with") or {}), **env}}
     return save_policy(dst, arrays[key], config, meta)
 
 
