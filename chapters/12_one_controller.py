@@ -364,12 +364,15 @@ for n, side in ((2, 1.5), (5, 1.2), (8, 1.2), (12, 1.2), (4, 0.7), (4, 4.0)):
 #
 # ### Crowds: a far target drowns the neighbours
 #
-# The shipped `swarm` policy is `general` trained on with teams of 12-24 (a second stage,
-# `--preset swarm`). As trained it fails half the random starts of 32 robots and nearly all of
-# 48 or 64, and not for want of sight: a policy is a function of its observation, so ask it. Put a robot at
-# rest with its target d metres ahead and a neighbour standing 0.8 m ahead on the way
-# (`formation_np.evaluation.probes`: the scene turned to 16 directions of its frame), and read
-# its velocity set-point towards the target:
+# The shipped `swarm` policy is `general` trained further, in a second stage, on teams of 12-24
+# (`--preset swarm`). As trained it fails half the random starts of 32 robots, most of 48 and
+# all of 64. It sees its neighbours; the question is what it does with them, and a policy is a
+# function of its observation, so ask it. Put a robot at rest with its target d metres ahead,
+# three robots standing 2 m to its sides and behind (so that every neighbour slot holds a
+# robot, as in a crowd) and, in a second scene, one more robot standing 0.8 m ahead on its way
+# (`formation_np.evaluation.probes`: each scene turned to 16 directions of the robot's frame and
+# averaged, since the network is not exactly invariant to turning), and read the forward part of
+# its velocity set-point, towards the target, in m/s:
 
 # %%
 from formation_np.evaluation.probes import target_field
@@ -379,19 +382,27 @@ as_trained, look_ahead = scfg.env.replace(error_clip=0.0), scfg.env     # the fi
 for name, world in (("as trained", as_trained), (f"look-ahead {look_ahead.error_clip} m", look_ahead)):
     print(name)
     for r in target_field(swarm, world, distances=(0.75, 2.0, 8.0)):
-        print(f"  target {r['distance']:4.2f} m ahead: alone {r['alone'][0]:.2f} m/s, "
-              f"a neighbour 0.8 m ahead {r['standing 0.8 m ahead'][0]:.2f} m/s")
+        print(f"  target {r['distance']:4.2f} m ahead: way clear {r['way clear'][0]:.2f} m/s, "
+              f"a robot 0.8 m ahead {r['standing 0.8 m ahead'][0]:.2f} m/s")
 
 # %% [markdown]
-# Near its target it brakes for the neighbour; 2 m or more from it, it does not: the far target
-# drowns the neighbour, and in a crowd every robot is far from its target while it crosses.
-# `EnvConfig.error_clip` shows each robot its target at most M m away, in its direction — a
-# look-ahead point on the straight line to it, as in pure pursuit — so it drives everywhere as
-# it drives M m from its target, braking included. The shipped `swarm` file is deployed with
-# M = 0.75 m (the actor unchanged; `evaluate --error-clip 0` runs it as trained), and so is the
-# `general` file this chapter has used all along (`gcfg.env.error_clip`): with it, `general`,
-# trained on 3-8 robots, solves random crowds of 12-64 as often as `swarm` does
-# (`figures/general.md`). On random starts of 32 robots:
+# With its target 0.75 m ahead the robot slows to about half its speed for the one in its way;
+# with its target 2 m or more ahead it slows less, and for a robot driving at it head-on it
+# hardly slows at all (`python benchmarks/far_targets.py`). The far target *drowns* the neighbour:
+# the large error input dominates the output, and the neighbour's inputs change it less. In a
+# crowd every robot is far from its target while it crosses (the start box grows with N, and the
+# teams of 3-8 it trained on rarely put a far robot in anyone's way).
+#
+# `EnvConfig.error_clip` = M shows each robot its target at most M m away, in its direction: a
+# look-ahead point on the straight line to it, as in pure pursuit, the path-following law that
+# steers at a point a fixed distance ahead. Wherever a robot is farther than M from its target it
+# then acts exactly as it does at M, braking included (hence the identical look-ahead rows
+# above), and closer than M nothing changes. The shipped `swarm` file is deployed with M = 0.75 m
+# (the actor unchanged; `evaluate --error-clip 0` runs it as trained), and so is the `general`
+# file this chapter has used all along (`gcfg.env.error_clip`; every result above was run with it,
+# and near a target it changes nothing): with it, `general`, trained on 3-8 robots, solves random
+# crowds of 12-64 as often as `swarm` does (`figures/general.md`). On random starts of 32 robots
+# (ORCA ignores the setting: it runs in its own world):
 
 # %%
 crowd = load_scenario(shipped_checkpoint("swarm").parents[1] / "scenarios" / "swarm" / "permuted32.json")
@@ -399,12 +410,16 @@ few = book.budget(20, 2)
 for name, world in (("as trained", as_trained), ("look-ahead", look_ahead), ("ORCA", scfg.env)):
     pol = "orca" if name == "ORCA" else swarm
     res = evaluate_policy(pol, "random", formation=crowd, env=world, episodes=few, seed=0)
-    print(f"{name:10s}: success {res['success_rate']:.0%} of {few}, closest pair {res['min_pair_distance']:.2f} m")
+    print(f"{name:10s}: success {res['success_rate']:.0%} of {few}, collisions {res['collision_rate']:.0%}, "
+          f"worst final error {res['final_error_max']:.2f} m, closest pair of all {res['min_pair_distance']:.2f} m")
 
 # %% [markdown]
-# Training with the cap does not do the same (`figures/general.md`): the progress reward then
-# teaches the policy to hurry at a target that looks 0.75 m away, and the caution the look-ahead
-# borrows is trained out.
+# A crowd of 32 is chaotic: a start can end differently with another number of BLAS threads,
+# so read one start in twenty as noise (`figures/general.md` has 100 starts a file). Training with
+# the cap does not do the same (`figures/general.md`): capping the world's observation hides the
+# distance to go from the critic too, and training collapses; capping only the actor's view
+# (`TrainConfig.actor_error_clip`) lets the progress reward (chapter 09) teach the policy to hurry
+# at a target that looks 0.75 m away, and the caution the look-ahead borrows is trained out.
 #
 # ## 6. Your own formation
 #

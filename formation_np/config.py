@@ -154,10 +154,16 @@ class EnvConfig:
     error_clip: float = 0.0
     """"nearest" observation only: if > 0, the error to the own desired position p^d_i - p_i is
     observed with its length capped at this many m (its direction kept): a target 10 m away
-    reads as one ``error_clip`` away in the same direction. Training starts lie in a box of a
-    few metres, so a large formation's far targets are inputs no training step held; measured,
-    the shipped `swarm` policy with the error capped at 3 m solved 75 % of random starts of a
-    64-robot circle instead of 0 % (figures/general.md). 0: off (the exact error)."""
+    reads as one ``error_clip`` away in the same direction: a look-ahead point on the straight
+    line to it. A policy trained on teams of 3-8 brakes for a neighbour on its way when its
+    target is near, much less when it is far (``benchmarks/far_targets.py``), and in a crowd
+    every robot is far from its target while it crosses; with the target seen at most 0.75 m
+    away it drives everywhere as it does near its target. Measured on 100 random starts a
+    file, the shipped `general` policy so deployed solves 97-100 % of the crowds of 12, 16, 24,
+    32 and 64 robots and 82 % of 48 (ORCA 69 %), where the `swarm` policy as trained solved
+    0-98 % (figures/general.md); the shipped `general` and `swarm` files carry 0.75. Deployment only: trained with the cap, the critic loses the
+    distance to go (``TrainConfig.actor_error_clip`` caps the actor's view alone). 0: off (the
+    exact error); else at least ``MIN_CLIP``."""
     crowd_sectors: int = 0
     """"nearest" observation only: S > 0 adds the crowd map, two entries of S numbers each that
     sum over *every* other robot within ``crowd_radius`` (not only the k nearest): "crowd",

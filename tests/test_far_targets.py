@@ -20,7 +20,7 @@ def test_a_scene_is_the_observation_of_the_world_it_describes():
     _, cfg, _ = load_policy(shipped_checkpoint("general"))
     env_cfg = cfg.env.replace(error_clip=1.5)
     d = 4.0
-    obs = far_scene(env_cfg, d, ((0.8, 0.05), (0.0, 0.0)), directions=4)
+    obs = far_scene(env_cfg, d, [((0.8, 0.05), (0.0, 0.0))], directions=4)
     # the same scene as a world: the robot at the origin, its target d m ahead along x (the
     # first direction), the neighbour 0.8 m ahead standing still, their frames at angle 0
     sc = Scenario(initial_positions=np.array([[0.0, 0.0], [0.8, 0.05]]),
