@@ -77,7 +77,8 @@ def main(argv=None) -> int:
     worlds = {"as trained" + own: exact}
     if deployed.error_clip:
         worlds[f"error_clip {deployed.error_clip:g} m"] = deployed
-    result = {"start_distances": start_distances(cfg), "fields": {}}
+    result = {"checkpoint": str(path), "error_clip": deployed.error_clip,
+              "start_distances": start_distances(cfg), "fields": {}}
     for name, q in result["start_distances"].items():
         print(f"|p^d - p| at t = 0, {name}: 50 % {q[0]:.2f} m, 95 % {q[1]:.2f} m, 99 % {q[2]:.2f} m")
     for name, env_cfg in worlds.items():

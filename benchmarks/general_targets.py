@@ -91,7 +91,7 @@ def main(argv=None) -> int:
                              obs_dim=width, policy_work=POLICY_WORK["orca"])
 
     def add(cond, res):
-        rows.append({"condition": cond, **res})
+        rows.append({"condition": cond, "checkpoint": str(path), "error_clip": ctrl["general"][1].error_clip, **res})
         cells = "  ".join(f"{n} {r['success_rate']:.2f}" for n, r in res.items())
         print(f"{cond:55s} {cells}", flush=True)
 

@@ -165,10 +165,10 @@ def main(argv=None) -> int:
                     help="only ORCA from the exact and from jittered own starts (its deadlocks of symmetry)")
     args = ap.parse_args(argv)
     # everything that can be refused is refused before the work, not after it
-    path = args.checkpoint or shipped_checkpoint("general")
+    path_ck = args.checkpoint or shipped_checkpoint("general")
     if args.json:
-        cli.output_file(args.json, "--json", {"--checkpoint": path})
-    ctrl = controllers(path, args.error_clip)
+        cli.output_file(args.json, "--json", {"--checkpoint": path_ck})
+    ctrl = controllers(path_ck, args.error_clip)
     files = sorted(SWARM.glob("*.json"), key=lambda p: load_scenario(p).n_agents)
     sizes = {load_scenario(p).n_agents for p in files}
     if args.sizes is not None:
@@ -200,7 +200,8 @@ def main(argv=None) -> int:
         for cond, (s, h) in (("own start", (sc.initial_positions[None], sc.initial_headings[None])),
                              ("random starts", (p, th))):
             res = measure(ctrl, sc, s, h)
-            rows.append({"file": path.stem, "n": sc.n_agents, "condition": cond, **res})
+            rows.append({"file": path.stem, "n": sc.n_agents, "condition": cond, "seed": args.seed,
+                         "checkpoint": str(path_ck), "error_clip": ctrl["general"][1].error_clip, **res})
             cells = "  ".join(f"{n} {r['success_rate']:.2f} (pair {r['min_pair_distance']:.2f}, "
                               f"speed {100 * r['steady_speed_rms']:.1f} cm/s)" for n, r in res.items())
             print(f"{path.stem:16s} N={sc.n_agents:2d} {cond:13s} {cells}", flush=True)
