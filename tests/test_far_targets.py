@@ -5,7 +5,6 @@ import runpy
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from formation_np.evaluation.rollouts import load_policy, shipped_checkpoint
 from formation_np.world.env import FormationEnv

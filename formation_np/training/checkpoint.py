@@ -306,8 +306,7 @@ def export_policy(src, dst, env: dict | None = None) -> Path:
                              f"(a change of {', '.join(other)} would alter what the policy observes or "
                              "what its output means)")
         try:
-            env = {k: float(v) if isinstance(v, (int, float, np.floating, np.integer))
-                   and not isinstance(v, (bool, np.bool_)) else v for k, v in env.items()}
+            env = {k: v.item() if isinstance(v, np.generic) else v for k, v in env.items()}   # JSON-able
             config = config.replace(env=env)
         except (TypeError, ValueError) as e:
             raise ValueError(f"env: {e}") from None
